@@ -1,0 +1,1 @@
+//! Dynamic batching (to be written).

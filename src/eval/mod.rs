@@ -1,0 +1,1 @@
+//! GraspNet-style AP and occupancy IoU / F1 on the synthetic benchmark (to be written).

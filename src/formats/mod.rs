@@ -1,0 +1,1 @@
+//! Point-cloud and grasp file formats: NPY, PLY, PCD (to be written).

@@ -1,0 +1,1 @@
+//! fps (to be written).

@@ -1,0 +1,1 @@
+//! collision (to be written).

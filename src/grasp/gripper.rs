@@ -1,0 +1,1 @@
+//! gripper (to be written).

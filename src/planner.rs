@@ -1,0 +1,1 @@
+//! Model outputs to grasp lists (to be written).

@@ -1,0 +1,1 @@
+//! Transport-neutral service core plus gRPC, HTTP and zenoh adapters (to be written).

@@ -1,0 +1,1 @@
+//! The synthetic GraspNet-like benchmark (to be written).
