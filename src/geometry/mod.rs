@@ -9,6 +9,7 @@ pub mod convert;
 pub mod fps;
 pub mod neighbors;
 pub mod voxel;
+pub mod workspace;
 
 /// A point in some frame (metres).
 pub type Point3 = nalgebra::Point3<f32>;

@@ -1,1 +1,4 @@
 //! The synthetic GraspNet-like benchmark (to be written).
+
+pub mod labels;
+pub mod objects;

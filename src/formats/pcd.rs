@@ -1,0 +1,1 @@
+//! pcd (to be written).

@@ -1,0 +1,1 @@
+//! ply (to be written).
