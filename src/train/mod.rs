@@ -1,1 +1,18 @@
-//! Training: losses, loop, checkpoints (to be written).
+//! Training of the grasp network on the synthetic benchmark: the paper's loss,
+//! Adam with a savable state, GSNet's augmentation, a seeded schedule with a
+//! background loader, atomic checkpoints, CSV logs and PNG loss curves.
+//!
+//! - [`loss`]: L = L_o + 10·L_a + 100·L_v + 10·(L_w + L_s) and its parts.
+//! - [`adam`]: Adam over named parameters, state exposed for checkpoints.
+//! - [`augment`]: mirror + rotation about camera x, with the label mappings.
+//! - [`loader`]: per-epoch shuffling and the prefetching loader thread.
+//! - [`checkpoint`]: weights + moments + step + RNG in one atomic file.
+//! - [`log`]: resumable CSV logs; [`plot`]: the loss-curve PNG.
+
+pub mod adam;
+pub mod augment;
+pub mod checkpoint;
+pub mod loader;
+pub mod log;
+pub mod loss;
+pub mod plot;
