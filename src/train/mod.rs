@@ -16,3 +16,4 @@ pub mod loader;
 pub mod log;
 pub mod loss;
 pub mod plot;
+pub mod trainer;

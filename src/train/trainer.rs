@@ -1,0 +1,474 @@
+//! The training loop, independent of what is trained: schedule → loader →
+//! loss → backward → Adam, with the learning-rate decay, checkpoints every
+//! interval and at the end, CSV logs, a progress bar and periodic validation.
+//!
+//! A run is resumable at any moment: the checkpoint holds the weights, the
+//! Adam moments, the step and the trainer's RNG; every sample is a function
+//! of (seed, step) (see [`super::loader`]); the logs are cut back to the
+//! checkpoint's step. So a run resumed from step s continues exactly as the
+//! uninterrupted run would have, and a kill loses at most one interval.
+
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+use anyhow::Context;
+use candle_core::Var;
+use indicatif::{ProgressBar, ProgressStyle};
+use rand_chacha::ChaCha8Rng;
+
+use super::adam::{Adam, AdamParams};
+use super::checkpoint::{self, CheckpointMeta, RngState};
+use super::loader::{self, Loader, Schedule};
+use super::log::CsvLog;
+use super::loss::{LossParts, LossValues, LossWeights};
+
+/// What the loop trains: its parameters and the loss of one sample.
+pub trait Objective {
+    type Sample: Send + 'static;
+    /// Every parameter by name (batch-norm statistics included: they are
+    /// saved, and Adam skips them as they get no gradient).
+    fn vars(&self) -> BTreeMap<String, Var>;
+    /// The loss parts of one sample; `rng` is the trainer's stream.
+    fn loss(&mut self, sample: &Self::Sample, rng: &mut ChaCha8Rng) -> anyhow::Result<LossParts>;
+}
+
+/// Validation figures at a step, by name.
+pub type Figures = Vec<(String, f64)>;
+
+/// How the loop runs.
+#[derive(Clone, Debug)]
+pub struct LoopSettings {
+    /// Stop after this many optimizer steps in total (all stretches).
+    pub steps: u64,
+    /// Stop this stretch after this much wall time (then checkpoint).
+    pub time_budget: Option<Duration>,
+    pub seed: u64,
+    pub adam: AdamParams,
+    /// lr = adam.lr · lr_decay^epoch (GSNet: 0.95).
+    pub lr_decay: f64,
+    pub loss_weights: LossWeights,
+    /// Checkpoint file, rewritten every `checkpoint_interval` and at the end.
+    pub checkpoint: PathBuf,
+    pub checkpoint_interval: Duration,
+    /// Per-step loss CSV and per-validation CSV.
+    pub loss_log: PathBuf,
+    pub validation_log: PathBuf,
+    /// Validate every this many steps (0 = never), and at the end.
+    pub validate_every: u64,
+    /// Samples prepared ahead by the loader thread.
+    pub prefetch: usize,
+    pub progress_bar: bool,
+    /// The run's settings; stored in checkpoints, and a resumed run must match.
+    pub run: serde_json::Value,
+}
+
+/// What a stretch did.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Summary {
+    pub first_step: u64,
+    pub last_step: u64,
+    pub wall_seconds: f64,
+    /// Total over every stretch.
+    pub total_wall_seconds: f64,
+    pub skipped_non_finite: u64,
+    /// Mean of each term over the last (up to) 50 steps of this stretch.
+    pub recent: LossValues,
+    pub last_validation: Option<Figures>,
+}
+
+/// The header of the loss CSV.
+pub fn loss_header() -> Vec<&'static str> {
+    let mut header = vec!["step", "epoch", "lr", "seconds"];
+    header.extend(LossValues::COLUMNS);
+    header
+}
+
+/// Runs (or resumes) training. `prepare(sample, rng)` builds the sample of
+/// dataset index `sample` on the loader thread; `validate` computes the
+/// validation figures.
+pub fn train<O: Objective>(
+    objective: &mut O,
+    settings: &LoopSettings,
+    dataset_len: usize,
+    prepare: impl Fn(usize, &mut ChaCha8Rng) -> anyhow::Result<O::Sample> + Send + 'static,
+    mut validate: Option<&mut dyn FnMut(&mut O) -> anyhow::Result<Figures>>,
+    resume: bool,
+) -> anyhow::Result<Summary> {
+    let vars = objective.vars();
+    let mut adam = Adam::new(&vars, settings.adam)?;
+    let mut rng = loader::step_rng(settings.seed, loader::TRAINER_STREAM);
+    let (mut step, mut previous_wall) = (0u64, 0f64);
+    if resume && settings.checkpoint.exists() {
+        let saved = checkpoint::load(&settings.checkpoint)?;
+        anyhow::ensure!(
+            saved.meta.run == settings.run,
+            "{} was written by a run with other settings:\n  saved: {}\n  now:   {}",
+            settings.checkpoint.display(),
+            saved.meta.run,
+            settings.run
+        );
+        checkpoint::restore_params(&vars, &saved.params)?;
+        adam.load_state(saved.moments)?;
+        rng = saved.meta.rng.restore()?;
+        step = saved.meta.step;
+        previous_wall = saved.meta.wall_seconds;
+        tracing::info!(step, "resumed from {}", settings.checkpoint.display());
+    } else if resume {
+        tracing::info!(
+            "no checkpoint at {}; starting fresh",
+            settings.checkpoint.display()
+        );
+    }
+    let resume_step = (step > 0).then_some(step);
+    let mut loss_log = CsvLog::open(&settings.loss_log, &loss_header(), resume_step)?;
+    let mut validation_log: Option<CsvLog> = None;
+
+    let schedule = Schedule::new(settings.seed, dataset_len);
+    let loader = Loader::spawn(
+        schedule.clone(),
+        step,
+        settings.steps,
+        settings.prefetch,
+        prepare,
+    )?;
+    let bar = progress_bar(settings, step);
+    let first_step = step;
+    let started = Instant::now();
+    let mut last_checkpoint = Instant::now();
+    let mut recent: Vec<LossValues> = Vec::new();
+    let mut skipped = 0u64;
+    let mut consecutive_bad = 0u32;
+    let mut last_validation = None;
+
+    let save = |step: u64, adam: &Adam, rng: &ChaCha8Rng, wall: f64| -> anyhow::Result<()> {
+        let meta = CheckpointMeta {
+            format: checkpoint::FORMAT.into(),
+            step,
+            rng: RngState::capture(rng),
+            adam_steps: checkpoint::adam_steps(adam),
+            wall_seconds: wall,
+            run: settings.run.clone(),
+        };
+        checkpoint::save(&settings.checkpoint, &vars, adam, &meta)
+    };
+
+    while step < settings.steps {
+        if settings
+            .time_budget
+            .is_some_and(|budget| started.elapsed() >= budget)
+        {
+            break;
+        }
+        let prepared = loader.next().context("the loader stopped early")?;
+        anyhow::ensure!(
+            prepared.step == step,
+            "loader delivered step {} for step {step}",
+            prepared.step
+        );
+        let sample = prepared
+            .item
+            .with_context(|| format!("preparing sample {} for step {step}", prepared.sample))?;
+        let epoch = schedule.epoch(step);
+        adam.params.lr = settings.adam.lr * settings.lr_decay.powi(epoch as i32);
+        let t0 = Instant::now();
+        let parts = objective.loss(&sample, &mut rng)?;
+        let total = parts.total(&settings.loss_weights)?;
+        let values = parts.values(&total)?;
+        if values.total.is_finite() {
+            let grads = total.backward()?;
+            adam.step(&grads)?;
+            consecutive_bad = 0;
+        } else {
+            skipped += 1;
+            consecutive_bad += 1;
+            tracing::warn!(step, "non-finite loss {:?}; update skipped", values);
+            anyhow::ensure!(
+                consecutive_bad < 20,
+                "20 non-finite losses in a row at step {step}; stopping"
+            );
+        }
+        step += 1;
+        let seconds = t0.elapsed().as_secs_f64();
+        let mut row = vec![epoch as f64, adam.params.lr, seconds];
+        row.extend(values.to_array().iter().map(|&v| v as f64));
+        loss_log.row(step, &row)?;
+        recent.push(values);
+        if recent.len() > 50 {
+            recent.remove(0);
+        }
+        bar.set_position(step);
+        bar.set_message(format!("loss {:.3} ({:.2} s/step)", values.total, seconds));
+
+        if settings.validate_every > 0 && step % settings.validate_every == 0 {
+            if let Some(validate) = validate.as_deref_mut() {
+                last_validation = Some(run_validation(
+                    validate,
+                    objective,
+                    step,
+                    resume_step,
+                    settings,
+                    &mut validation_log,
+                    &bar,
+                )?);
+            }
+        }
+        if last_checkpoint.elapsed() >= settings.checkpoint_interval {
+            save(
+                step,
+                &adam,
+                &rng,
+                previous_wall + started.elapsed().as_secs_f64(),
+            )?;
+            last_checkpoint = Instant::now();
+        }
+    }
+    let wall = started.elapsed().as_secs_f64();
+    if step > first_step || !settings.checkpoint.exists() {
+        save(step, &adam, &rng, previous_wall + wall)?;
+    }
+    bar.finish_and_clear();
+    Ok(Summary {
+        first_step,
+        last_step: step,
+        wall_seconds: wall,
+        total_wall_seconds: previous_wall + wall,
+        skipped_non_finite: skipped,
+        recent: mean_values(&recent),
+        last_validation,
+    })
+}
+
+fn run_validation<O>(
+    validate: &mut dyn FnMut(&mut O) -> anyhow::Result<Figures>,
+    objective: &mut O,
+    step: u64,
+    resume_step: Option<u64>,
+    settings: &LoopSettings,
+    log: &mut Option<CsvLog>,
+    bar: &ProgressBar,
+) -> anyhow::Result<Figures> {
+    let figures = validate(objective)?;
+    if log.is_none() {
+        let mut header = vec!["step"];
+        header.extend(figures.iter().map(|(name, _)| name.as_str()));
+        *log = Some(CsvLog::open(
+            &settings.validation_log,
+            &header,
+            resume_step,
+        )?);
+    }
+    let values: Vec<f64> = figures.iter().map(|(_, v)| *v).collect();
+    log.as_mut().expect("opened above").row(step, &values)?;
+    let text: Vec<String> = figures.iter().map(|(k, v)| format!("{k} {v:.4}")).collect();
+    bar.println(format!("step {step} validation: {}", text.join(", ")));
+    tracing::info!(step, "validation: {}", text.join(", "));
+    Ok(figures)
+}
+
+fn progress_bar(settings: &LoopSettings, step: u64) -> ProgressBar {
+    if !settings.progress_bar {
+        return ProgressBar::hidden();
+    }
+    let bar = ProgressBar::new(settings.steps);
+    bar.set_style(
+        ProgressStyle::with_template(
+            "{elapsed_precise} [{bar:30}] {pos}/{len} steps, {per_sec}, ETA {eta} {msg}",
+        )
+        .expect("valid template")
+        .progress_chars("=> "),
+    );
+    bar.set_position(step);
+    bar.reset_eta();
+    bar
+}
+
+/// The mean of each term.
+pub fn mean_values(values: &[LossValues]) -> LossValues {
+    let mut sum = [0f64; 8];
+    for v in values {
+        for (s, x) in sum.iter_mut().zip(v.to_array()) {
+            *s += x as f64;
+        }
+    }
+    let n = values.len().max(1) as f64;
+    let m = sum.map(|s| (s / n) as f32);
+    LossValues {
+        total: m[0],
+        occupancy: m[1],
+        objectness: m[2],
+        graspness: m[3],
+        view: m[4],
+        view_refined: m[5],
+        score: m[6],
+        width: m[7],
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use candle_core::{Device, Tensor};
+    use rand::Rng;
+
+    /// A linear model fit to noisy samples: small, but it exercises the
+    /// trainer RNG, the loader RNG, Adam and the decay like the real one.
+    struct Linear {
+        vars: BTreeMap<String, Var>,
+    }
+
+    impl Linear {
+        fn new() -> Self {
+            let mut vars = BTreeMap::new();
+            vars.insert(
+                "w".into(),
+                Var::from_slice(&[0.1f32, -0.2], 2, &Device::Cpu).unwrap(),
+            );
+            Self { vars }
+        }
+    }
+
+    impl Objective for Linear {
+        type Sample = (f32, f32);
+        fn vars(&self) -> BTreeMap<String, Var> {
+            self.vars.clone()
+        }
+        fn loss(&mut self, sample: &(f32, f32), rng: &mut ChaCha8Rng) -> anyhow::Result<LossParts> {
+            let jitter: f32 = rng.random_range(-0.01..0.01);
+            let w = self.vars["w"].as_tensor();
+            let x = Tensor::from_slice(&[sample.0, 1.0], 2, &Device::Cpu)?;
+            let pred = (w * x)?.sum_all()?;
+            let target = Tensor::new(sample.1 + jitter, &Device::Cpu)?;
+            let zero = Tensor::new(0f32, &Device::Cpu)?;
+            Ok(LossParts {
+                occupancy: None,
+                objectness: super::super::loss::smooth_l1(&pred, &target, 1.0)?,
+                graspness: zero.clone(),
+                view: zero.clone(),
+                view_refined: None,
+                score: zero.clone(),
+                width: zero,
+            })
+        }
+    }
+
+    fn settings(dir: &std::path::Path, steps: u64) -> LoopSettings {
+        LoopSettings {
+            steps,
+            time_budget: None,
+            seed: 11,
+            adam: AdamParams {
+                lr: 0.05,
+                ..AdamParams::default()
+            },
+            lr_decay: 0.9,
+            loss_weights: LossWeights::default(),
+            checkpoint: dir.join("last.safetensors"),
+            checkpoint_interval: Duration::from_secs(3600),
+            loss_log: dir.join("losses.csv"),
+            validation_log: dir.join("validation.csv"),
+            validate_every: 4,
+            prefetch: 2,
+            progress_bar: false,
+            run: serde_json::json!({"test": true}),
+        }
+    }
+
+    fn prepare(sample: usize, rng: &mut ChaCha8Rng) -> anyhow::Result<(f32, f32)> {
+        let x = sample as f32 * 0.5 + rng.random_range(-0.1..0.1);
+        Ok((x, 2.0 * x - 1.0))
+    }
+
+    fn weights(model: &Linear) -> Vec<f32> {
+        model.vars["w"].as_tensor().to_vec1::<f32>().unwrap()
+    }
+
+    #[test]
+    fn a_resumed_run_ends_exactly_where_an_uninterrupted_run_does() {
+        let base = std::env::temp_dir().join(format!("occugrasp-trainer-{}", std::process::id()));
+        let (straight_dir, split_dir) = (base.join("straight"), base.join("split"));
+        let mut straight = Linear::new();
+        let mut validations = 0;
+        let mut count = |_: &mut Linear| -> anyhow::Result<Figures> {
+            validations += 1;
+            Ok(vec![("ap".into(), 0.5)])
+        };
+        let summary = train(
+            &mut straight,
+            &settings(&straight_dir, 12),
+            5,
+            prepare,
+            Some(&mut count),
+            true,
+        )
+        .unwrap();
+        assert_eq!((summary.first_step, summary.last_step), (0, 12));
+        assert_eq!(validations, 3);
+
+        // Stretch 1 stops at step 7; stretch 2 is a new process: fresh model, resume.
+        let mut first = Linear::new();
+        train(&mut first, &settings(&split_dir, 7), 5, prepare, None, true).unwrap();
+        let mut second = Linear::new();
+        let summary = train(
+            &mut second,
+            &settings(&split_dir, 12),
+            5,
+            prepare,
+            None,
+            true,
+        )
+        .unwrap();
+        assert_eq!((summary.first_step, summary.last_step), (7, 12));
+        assert_eq!(weights(&straight), weights(&second));
+
+        let losses = super::super::log::read_series(&split_dir.join("losses.csv")).unwrap();
+        let straight_losses =
+            super::super::log::read_series(&straight_dir.join("losses.csv")).unwrap();
+        let total = |s: &[super::super::plot::Series]| {
+            s.iter().find(|s| s.name == "total").unwrap().points.clone()
+        };
+        assert_eq!(
+            total(&losses),
+            total(&straight_losses),
+            "logs match step for step"
+        );
+        std::fs::remove_dir_all(base).unwrap();
+    }
+
+    #[test]
+    fn resume_refuses_a_checkpoint_of_other_settings() {
+        let dir =
+            std::env::temp_dir().join(format!("occugrasp-trainer-other-{}", std::process::id()));
+        train(
+            &mut Linear::new(),
+            &settings(&dir, 2),
+            3,
+            prepare,
+            None,
+            true,
+        )
+        .unwrap();
+        let mut other = settings(&dir, 4);
+        other.run = serde_json::json!({"test": false});
+        assert!(train(&mut Linear::new(), &other, 3, prepare, None, true).is_err());
+        std::fs::remove_dir_all(dir).unwrap();
+    }
+
+    #[test]
+    fn training_reduces_the_loss() {
+        let dir =
+            std::env::temp_dir().join(format!("occugrasp-trainer-fit-{}", std::process::id()));
+        let mut model = Linear::new();
+        let constant_lr = LoopSettings {
+            lr_decay: 1.0,
+            ..settings(&dir, 300)
+        };
+        train(&mut model, &constant_lr, 5, prepare, None, false).unwrap();
+        let w = weights(&model);
+        assert!(
+            (w[0] - 2.0).abs() < 0.2 && (w[1] + 1.0).abs() < 0.3,
+            "fitted {w:?}"
+        );
+        std::fs::remove_dir_all(dir).unwrap();
+    }
+}
