@@ -1,1 +1,5 @@
-//! GraspNet-style AP and occupancy IoU / F1 on the synthetic benchmark (to be written).
+//! GraspNet-style evaluation on the synthetic benchmark: AP (spec §5) and local
+//! occupancy IoU / F1.
+
+pub mod ap;
+pub mod occupancy;

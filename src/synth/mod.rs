@@ -1,4 +1,13 @@
-//! The synthetic GraspNet-like benchmark (to be written).
+//! The synthetic GraspNet-like benchmark: object library and per-object labels,
+//! settled scenes, rendered views with sensor noise, per-view training targets,
+//! the on-disk dataset format and the preview image.
 
+pub mod collide;
+pub mod dataset;
+pub mod interim;
 pub mod labels;
+pub mod noise;
 pub mod objects;
+pub mod render;
+pub mod scene;
+pub mod targets;
