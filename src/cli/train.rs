@@ -1,10 +1,83 @@
-//! `occugrasp train`.
+//! `occugrasp train`: train a preset and variant on the synthetic benchmark
+//! (resumable), plot a run's loss curves, or export a checkpoint's weights
+//! as a compact shipped model.
 
-/// Arguments of `occugrasp train`.
+use std::path::PathBuf;
+
+/// Arguments of `occugrasp train` (boxed: the CLI's command enum stays small).
 #[derive(Debug, clap::Args)]
-pub struct Args {}
+pub struct Args {
+    #[command(flatten)]
+    pub options: Box<Options>,
+}
+
+/// The options of `occugrasp train`.
+#[derive(Debug, clap::Args)]
+pub struct Options {
+    /// Run directory: checkpoint `last.safetensors`, `losses.csv`,
+    /// `validation.csv`, `run.json`, `curves.png`.
+    #[arg(long, default_value = "checkpoints/cpu-full")]
+    pub run_dir: PathBuf,
+    /// Only draw `RUN_DIR/curves.png` from the run's CSV logs, then exit.
+    #[arg(long)]
+    pub plot: bool,
+    /// Only write the checkpoint's weights to this file (compact, f16), then exit.
+    #[arg(long, value_name = "WEIGHTS")]
+    pub export: Option<PathBuf>,
+    /// Continue from `RUN_DIR/last.safetensors` (same settings required).
+    #[arg(long)]
+    pub resume: bool,
+    /// Model preset (`cpu`, `paper`, `tiny`).
+    #[arg(long, default_value = "cpu")]
+    pub preset: String,
+    /// `full` or `no_occupancy`.
+    #[arg(long, default_value = "full")]
+    pub variant: String,
+    /// Training dataset directories (`occugrasp synth` output).
+    #[arg(long, num_args = 1.., default_value = "data/train")]
+    pub data: Vec<PathBuf>,
+    /// Held-out dataset for validation during training (none: no validation).
+    #[arg(long)]
+    pub val_data: Option<PathBuf>,
+    /// Views of `--val-data` used per validation.
+    #[arg(long, default_value_t = 4)]
+    pub val_views: usize,
+    /// Validate every this many steps (0 = only at the end of a stretch).
+    #[arg(long, default_value_t = 250)]
+    pub validate_every: u64,
+    /// Total optimizer steps of the run (over every stretch).
+    #[arg(long, default_value_t = 20_000)]
+    pub steps: u64,
+    /// Stop this stretch after this many minutes (then checkpoint).
+    #[arg(long)]
+    pub minutes: Option<f64>,
+    /// Seed of initialisation, shuffling, augmentation and sampling.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Adam learning rate.
+    #[arg(long, default_value_t = 1e-3)]
+    pub lr: f64,
+    /// Learning-rate decay per epoch (lr · decay^epoch).
+    #[arg(long, default_value_t = 0.95)]
+    pub lr_decay: f64,
+    /// Minutes between checkpoints.
+    #[arg(long, default_value_t = 10.0)]
+    pub checkpoint_minutes: f64,
+    /// Samples the loader thread prepares ahead.
+    #[arg(long, default_value_t = 2)]
+    pub prefetch: usize,
+    /// No progress bar (logs only).
+    #[arg(long)]
+    pub no_progress: bool,
+}
 
 /// Runs `occugrasp train`.
-pub fn run(_args: Args) -> anyhow::Result<()> {
-    anyhow::bail!("`occugrasp train` is not built yet")
+pub fn run(args: Args) -> anyhow::Result<()> {
+    let args = *args.options;
+    if args.plot {
+        let out = crate::train::curves::plot_run(&args.run_dir, None)?;
+        println!("wrote {}", out.display());
+        return Ok(());
+    }
+    crate::train::session::run(&args)
 }

@@ -7,13 +7,16 @@
 //! - [`augment`]: mirror + rotation about camera x, with the label mappings.
 //! - [`loader`]: per-epoch shuffling and the prefetching loader thread.
 //! - [`checkpoint`]: weights + moments + step + RNG in one atomic file.
-//! - [`log`]: resumable CSV logs; [`plot`]: the loss-curve PNG.
+//! - [`log`]: resumable CSV logs; [`plot`] and [`curves`]: the loss-curve PNG.
+//! - [`trainer`]: the loop; [`session`]: `occugrasp train` end to end.
 
 pub mod adam;
 pub mod augment;
 pub mod checkpoint;
+pub mod curves;
 pub mod loader;
 pub mod log;
 pub mod loss;
 pub mod plot;
+pub mod session;
 pub mod trainer;

@@ -373,6 +373,6 @@ mod tests {
             &[],
             "loss",
         );
-        assert!(canvas.pixels.iter().any(|p| *p == BLACK));
+        assert!(canvas.pixels.contains(&BLACK));
     }
 }

@@ -36,6 +36,9 @@ pub trait Objective {
 /// Validation figures at a step, by name.
 pub type Figures = Vec<(String, f64)>;
 
+/// Computes the validation figures of the current weights.
+pub type Validator<'a, O> = &'a mut dyn FnMut(&mut O) -> anyhow::Result<Figures>;
+
 /// How the loop runs.
 #[derive(Clone, Debug)]
 pub struct LoopSettings {
@@ -92,7 +95,7 @@ pub fn train<O: Objective>(
     settings: &LoopSettings,
     dataset_len: usize,
     prepare: impl Fn(usize, &mut ChaCha8Rng) -> anyhow::Result<O::Sample> + Send + 'static,
-    mut validate: Option<&mut dyn FnMut(&mut O) -> anyhow::Result<Figures>>,
+    mut validate: Option<Validator<'_, O>>,
     resume: bool,
 ) -> anyhow::Result<Summary> {
     let vars = objective.vars();
@@ -140,6 +143,7 @@ pub fn train<O: Objective>(
     let mut skipped = 0u64;
     let mut consecutive_bad = 0u32;
     let mut last_validation = None;
+    let mut validated_at = step;
 
     let save = |step: u64, adam: &Adam, rng: &ChaCha8Rng, wall: f64| -> anyhow::Result<()> {
         let meta = CheckpointMeta {
@@ -200,18 +204,18 @@ pub fn train<O: Objective>(
         bar.set_position(step);
         bar.set_message(format!("loss {:.3} ({:.2} s/step)", values.total, seconds));
 
-        if settings.validate_every > 0 && step % settings.validate_every == 0 {
-            if let Some(validate) = validate.as_deref_mut() {
-                last_validation = Some(run_validation(
-                    validate,
-                    objective,
-                    step,
-                    resume_step,
-                    settings,
-                    &mut validation_log,
-                    &bar,
-                )?);
-            }
+        let due = settings.validate_every > 0 && step % settings.validate_every == 0;
+        if due && let Some(validate) = validate.as_deref_mut() {
+            last_validation = Some(run_validation(
+                validate,
+                objective,
+                step,
+                resume_step,
+                settings,
+                &mut validation_log,
+                &bar,
+            )?);
+            validated_at = step;
         }
         if last_checkpoint.elapsed() >= settings.checkpoint_interval {
             save(
@@ -222,6 +226,19 @@ pub fn train<O: Objective>(
             )?;
             last_checkpoint = Instant::now();
         }
+    }
+    if validated_at != step
+        && let Some(validate) = validate
+    {
+        last_validation = Some(run_validation(
+            validate,
+            objective,
+            step,
+            resume_step,
+            settings,
+            &mut validation_log,
+            &bar,
+        )?);
     }
     let wall = started.elapsed().as_secs_f64();
     if step > first_step || !settings.checkpoint.exists() {
@@ -403,7 +420,7 @@ mod tests {
         )
         .unwrap();
         assert_eq!((summary.first_step, summary.last_step), (0, 12));
-        assert_eq!(validations, 3);
+        assert_eq!(validations, 3, "steps 4, 8 and 12");
 
         // Stretch 1 stops at step 7; stretch 2 is a new process: fresh model, resume.
         let mut first = Linear::new();
