@@ -153,3 +153,23 @@ pub fn antipodal_angle(contacts: &[(Point3, Vector3); 2]) -> Option<f32> {
     let angle = |n: &Vector3| n.normalize().dot(&line).abs().min(1.0).acos();
     Some(angle(&contacts[0].1).max(angle(&contacts[1].1)))
 }
+
+/// Grasp NMS as graspnetAPI runs it (spec §5 step 2): indices kept, best first.
+pub fn grasp_nms(grasps: &[crate::grasp::Grasp]) -> Vec<usize> {
+    let mut order: Vec<usize> = (0..grasps.len()).collect();
+    order.sort_by(|&i, &j| grasps[j].score.total_cmp(&grasps[i].score));
+    let mut kept: Vec<usize> = Vec::new();
+    'next: for &j in &order {
+        for &i in &kept {
+            let (a, b) = (&grasps[i], &grasps[j]);
+            let trace = a.rotation.component_mul(&b.rotation).sum().clamp(-1.0, 3.0);
+            if (a.translation - b.translation).norm_squared() < 0.03 * 0.03
+                && ((trace - 1.0) / 2.0).acos() < std::f32::consts::FRAC_PI_6
+            {
+                continue 'next;
+            }
+        }
+        kept.push(j);
+    }
+    kept
+}

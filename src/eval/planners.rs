@@ -1,0 +1,179 @@
+//! Grasp sources the evaluator can score: the label oracle, a random baseline,
+//! grasp files, and (through [`GraspSource`]) any in-process planner such as
+//! the model.
+
+use crate::geometry::{Isometry3, Point3, Vector3};
+use crate::grasp::{GRASP_HEIGHT, Grasp, MAX_WIDTH};
+use crate::model::output::Inference;
+use crate::synth::collide::SceneCollider;
+use crate::synth::interim::{
+    GRASPS_PER_POINT, NUM_ANGLES, NUM_DEPTHS, angle_of, depth_of, rotation_from_approach,
+    template_views,
+};
+use crate::synth::render::LabelledCloud;
+use crate::synth::scene::{Scene, random_rotation};
+use crate::synth::targets::SceneLabels;
+use rand::seq::SliceRandom;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+/// Everything known about one view; planners use what they may (the model
+/// only the cloud, the oracle the labels).
+pub struct ViewInput<'a> {
+    /// Scene index in its dataset.
+    pub scene_index: usize,
+    /// View index within the scene.
+    pub view_index: usize,
+    /// The observed, cropped cloud (camera frame) with ids.
+    pub cloud: &'a LabelledCloud,
+    /// Camera pose in the table frame.
+    pub table_from_camera: Isometry3,
+    /// Exact scene.
+    pub scene: &'a Scene,
+    /// Scene labels.
+    pub labels: &'a SceneLabels,
+    /// Collision geometry.
+    pub collider: &'a SceneCollider,
+}
+
+/// A planner under evaluation: camera-frame grasps (and optionally occupancy)
+/// for one view.
+pub trait GraspSource {
+    /// Short name for reports.
+    fn name(&self) -> String;
+    /// Plans one view.
+    fn plan(&mut self, view: &ViewInput) -> anyhow::Result<Inference>;
+}
+
+/// The label oracle: per object, the collision-free, non-empty label grasps
+/// with the lowest μ (score 1.1 − μ, GraspNet's label score).
+pub struct Oracle {
+    /// Candidate grasps drawn per object before the checks.
+    pub per_object: usize,
+    /// Seed of the candidate draw.
+    pub seed: u64,
+}
+
+impl GraspSource for Oracle {
+    fn name(&self) -> String {
+        "oracle".into()
+    }
+
+    fn plan(&mut self, view: &ViewInput) -> anyhow::Result<Inference> {
+        let camera_from_table = view.table_from_camera.inverse();
+        let views = template_views();
+        let mut rng = ChaCha8Rng::seed_from_u64(
+            self.seed ^ ((view.scene_index as u64) << 20) ^ view.view_index as u64,
+        );
+        let mut grasps = Vec::new();
+        for (object, labels) in view.scene.objects.iter().zip(&view.labels.objects) {
+            let camera_from_object = camera_from_table * object.table_from_object;
+            // Candidates at the lowest μ present, widened to the next μ while too few.
+            let mut by_mu: Vec<Vec<usize>> = vec![Vec::new(); 11];
+            for g in 0..labels.num_points() * GRASPS_PER_POINT {
+                let mu = labels.mu(g);
+                if mu > 0 {
+                    by_mu[mu as usize].push(g);
+                }
+            }
+            let mut candidates = Vec::new();
+            for bucket in &mut by_mu {
+                bucket.shuffle(&mut rng);
+                candidates.extend(bucket.iter().copied());
+                if candidates.len() >= self.per_object {
+                    break;
+                }
+            }
+            candidates.truncate(self.per_object);
+            for g in candidates {
+                let (p, rest) = (g / GRASPS_PER_POINT, g % GRASPS_PER_POINT);
+                let (v, a, d) = (
+                    rest / (NUM_ANGLES * NUM_DEPTHS),
+                    (rest / NUM_DEPTHS) % NUM_ANGLES,
+                    rest % NUM_DEPTHS,
+                );
+                let rotation = camera_from_object
+                    .rotation
+                    .to_rotation_matrix()
+                    .into_inner()
+                    * rotation_from_approach(&-views[v], angle_of(a));
+                let grasp = Grasp {
+                    score: 1.1 - labels.mu(g) as f32 / 10.0,
+                    width: labels.labels.width[g].min(MAX_WIDTH),
+                    height: GRASP_HEIGHT,
+                    depth: depth_of(d),
+                    rotation,
+                    translation: (camera_from_object * labels.labels.points[p]).coords,
+                    object_id: object.id as i32,
+                };
+                let judge = crate::eval::view::ViewJudge {
+                    scene: view.scene,
+                    collider: view.collider,
+                    table_from_camera: view.table_from_camera,
+                };
+                let gripper = judge.gripper_pose(&grasp);
+                if !view.collider.collides(&gripper, None) && !view.collider.is_empty(&gripper) {
+                    grasps.push(grasp);
+                }
+            }
+        }
+        Ok(Inference {
+            grasps,
+            occupancy: None,
+            stage_ms: Vec::new(),
+        })
+    }
+}
+
+/// Uniformly random grasps near the observed points: a random cloud point
+/// jittered by up to 1 cm, a uniformly random rotation, width in
+/// [0.01, 0.1], depth in {0.01, …, 0.04}, random score.
+pub struct RandomPlanner {
+    /// Grasps per view.
+    pub count: usize,
+    /// Seed.
+    pub seed: u64,
+}
+
+impl GraspSource for RandomPlanner {
+    fn name(&self) -> String {
+        "random".into()
+    }
+
+    fn plan(&mut self, view: &ViewInput) -> anyhow::Result<Inference> {
+        let mut rng = ChaCha8Rng::seed_from_u64(
+            self.seed ^ ((view.scene_index as u64) << 20) ^ view.view_index as u64,
+        );
+        let points = &view.cloud.points;
+        anyhow::ensure!(
+            !points.is_empty(),
+            "scene {} view {}: empty cloud",
+            view.scene_index,
+            view.view_index
+        );
+        let grasps = (0..self.count)
+            .map(|_| {
+                let p: Point3 = points[rng.random_range(0..points.len())];
+                let jitter = Vector3::new(
+                    rng.random_range(-0.01..0.01),
+                    rng.random_range(-0.01..0.01),
+                    rng.random_range(-0.01..0.01),
+                );
+                Grasp {
+                    score: rng.random(),
+                    width: rng.random_range(0.01..=MAX_WIDTH),
+                    height: GRASP_HEIGHT,
+                    depth: depth_of(rng.random_range(0..NUM_DEPTHS)),
+                    rotation: random_rotation(&mut rng).to_rotation_matrix().into_inner(),
+                    translation: p.coords + jitter,
+                    object_id: -1,
+                }
+            })
+            .collect();
+        Ok(Inference {
+            grasps,
+            occupancy: None,
+            stage_ms: Vec::new(),
+        })
+    }
+}

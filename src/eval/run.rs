@@ -1,0 +1,107 @@
+//! Evaluating a grasp source over a stored dataset (one split).
+
+use crate::eval::ap::ApAccumulator;
+use crate::eval::occupancy::OccupancyCounts;
+use crate::eval::planners::{GraspSource, ViewInput};
+use crate::eval::view::ViewJudge;
+use crate::geometry::Point3;
+use crate::synth::collide::SceneCollider;
+use crate::synth::dataset::{ObjectSource, load_scene, load_view, read_manifest};
+use std::path::Path;
+use std::time::Instant;
+
+/// Scores of one split.
+#[derive(Clone, Debug, Default)]
+pub struct SplitResult {
+    /// Split name from the manifest.
+    pub split: String,
+    /// AP bookkeeping.
+    pub ap: ApAccumulator,
+    /// Occupancy counts (views that returned occupancy only).
+    pub occupancy: OccupancyCounts,
+    /// Views whose planner returned occupancy.
+    pub occupancy_views: usize,
+    /// Wall time spent scoring (not planning), seconds.
+    pub scoring_s: f64,
+    /// Grasps handed to the scorer.
+    pub grasps: usize,
+}
+
+impl SplitResult {
+    /// The JSON object of one split.
+    pub fn to_json(&self) -> serde_json::Value {
+        let mut v = serde_json::json!({
+            "split": self.split,
+            "views": self.ap.views(),
+            "ap": self.ap.ap(),
+            "ap_0.8": self.ap.ap_at(0.8),
+            "ap_0.4": self.ap.ap_at(0.4),
+            "scoring_s_per_view": self.scoring_s / self.ap.views().max(1) as f64,
+            "grasps_per_view": self.grasps as f64 / self.ap.views().max(1) as f64,
+        });
+        if self.occupancy_views > 0 {
+            v["iou"] = self.occupancy.iou().into();
+            v["f1"] = self.occupancy.f1().into();
+            v["occupancy_voxels"] = self.occupancy.total().into();
+        }
+        v
+    }
+}
+
+/// Evaluates `planner` on up to `max_views` views of the dataset in `dir`
+/// (scene-major order), calling `progress` after each view.
+pub fn evaluate_dataset(
+    dir: &Path,
+    source: &dyn ObjectSource,
+    planner: &mut dyn GraspSource,
+    max_views: usize,
+    progress: &dyn Fn(),
+) -> anyhow::Result<SplitResult> {
+    let manifest = read_manifest(dir)?;
+    let mut result = SplitResult {
+        split: manifest.split.clone(),
+        ..Default::default()
+    };
+    'scenes: for scene_index in 0..manifest.scenes {
+        if result.ap.views() >= max_views {
+            break;
+        }
+        let loaded = load_scene(dir, scene_index, source)?;
+        let collider = SceneCollider::new(&loaded.scene, |i, _| source.model_points(i));
+        for view_index in 0..loaded.meta.cameras.len() {
+            if result.ap.views() >= max_views {
+                break 'scenes;
+            }
+            let view = load_view(dir, scene_index, view_index)?;
+            let input = ViewInput {
+                scene_index,
+                view_index,
+                cloud: &view.cloud,
+                table_from_camera: view.table_from_camera,
+                scene: &loaded.scene,
+                labels: &loaded.labels,
+                collider: &collider,
+            };
+            let inference = planner.plan(&input)?;
+            let started = Instant::now();
+            let judge = ViewJudge {
+                scene: &loaded.scene,
+                collider: &collider,
+                table_from_camera: view.table_from_camera,
+            };
+            let score = judge.score(&inference.grasps);
+            result.ap.add(&score.precision);
+            result.grasps += inference.grasps.len();
+            if let Some(occupancy) = &inference.occupancy {
+                for (c, &p) in occupancy.centres.iter().zip(&occupancy.probability) {
+                    let table_point: Point3 = view.table_from_camera * c;
+                    result.occupancy.add(p, loaded.scene.occupied(&table_point));
+                }
+                result.occupancy_views += 1;
+            }
+            result.scoring_s += started.elapsed().as_secs_f64();
+            progress();
+        }
+    }
+    Ok(result)
+}

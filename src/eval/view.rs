@@ -1,0 +1,220 @@
+//! Scoring one view's grasps exactly as graspnetAPI's `eval_scene` does
+//! (spec §5), on the exact scene geometry:
+//! 1. clip widths to [0, 0.1]; NMS (0.03 m, 30°);
+//! 2. assign each grasp to the object owning the nearest 8 mm model point;
+//! 3. at most 10 per object, then the pooled top 50 (with ties);
+//! 4. collision of the evaluation gripper with every object and the table,
+//!    and the empty test: either gives quality −1;
+//! 5. otherwise close the jaws on the object's exact shape along the closing
+//!    axis at the fingertip line and take the smallest μ ∈ {0.2, …, 1.2} whose
+//!    friction cone holds both contact normals (−1 if none);
+//! 6. precision@k (denominator k) for k = 1..50 and each μ.
+
+use crate::eval::ap::{
+    FAILED, FRICTION_STEPS, TOP_K, quality_from_angle, select_ranked, view_precision,
+};
+use crate::geometry::{Isometry3, Point3};
+use crate::grasp::{Grasp, MAX_WIDTH};
+use crate::synth::collide::{GripperPose, SceneCollider};
+use crate::synth::interim::{antipodal_angle, close_jaws, grasp_nms};
+use crate::synth::scene::Scene;
+
+/// The result of scoring one view.
+#[derive(Clone, Debug)]
+pub struct ViewScore {
+    /// Precision@k per μ, k = 1..50.
+    pub precision: [[f32; FRICTION_STEPS.len()]; TOP_K],
+    /// The ranked grasps (camera frame), best first, with their object ids.
+    pub ranked: Vec<Grasp>,
+    /// Quality of each ranked grasp (μ, or −1).
+    pub qualities: Vec<f32>,
+}
+
+/// One view of a scene prepared for scoring.
+pub struct ViewJudge<'a> {
+    /// The scene.
+    pub scene: &'a Scene,
+    /// Its collision geometry and model points.
+    pub collider: &'a SceneCollider,
+    /// Camera pose in the table frame.
+    pub table_from_camera: Isometry3,
+}
+
+impl ViewJudge<'_> {
+    /// A camera-frame grasp as a table-frame gripper pose.
+    pub fn gripper_pose(&self, grasp: &Grasp) -> GripperPose {
+        let r = self
+            .table_from_camera
+            .rotation
+            .to_rotation_matrix()
+            .into_inner();
+        GripperPose {
+            rotation: r * grasp.rotation,
+            translation: (self.table_from_camera * Point3::from(grasp.translation)).coords,
+            width: grasp.width.clamp(0.0, MAX_WIDTH),
+            depth: grasp.depth,
+        }
+    }
+
+    /// Quality of one grasp against object `object_id` (spec §5 steps 5–6).
+    pub fn quality(&self, grasp: &Grasp, object_id: u16) -> f32 {
+        let gripper = self.gripper_pose(grasp);
+        if self.collider.collides(&gripper, None) || self.collider.is_empty(&gripper) {
+            return FAILED;
+        }
+        let Some(object) = self.scene.objects.iter().find(|o| o.id == object_id) else {
+            return FAILED;
+        };
+        let object_from_table = object.table_from_object.inverse();
+        let tip = gripper.translation + gripper.rotation.column(0) * gripper.depth;
+        let centre = object_from_table * Point3::from(tip);
+        let axis = object_from_table.rotation * gripper.rotation.column(1).into_owned();
+        close_jaws(object.shape.as_ref(), &centre, &axis, gripper.width)
+            .and_then(|contacts| antipodal_angle(&contacts))
+            .map_or(FAILED, quality_from_angle)
+    }
+
+    /// Scores a view's grasps (camera frame, any order).
+    pub fn score(&self, grasps: &[Grasp]) -> ViewScore {
+        let clipped: Vec<Grasp> = grasps
+            .iter()
+            .filter(|g| g.score.is_finite())
+            .map(|g| Grasp {
+                width: g.width.clamp(0.0, MAX_WIDTH),
+                ..*g
+            })
+            .collect();
+        let kept: Vec<Grasp> = grasp_nms(&clipped)
+            .into_iter()
+            .map(|i| clipped[i])
+            .collect();
+        let objects: Vec<u16> = kept
+            .iter()
+            .map(|g| {
+                let t = self.table_from_camera * Point3::from(g.translation);
+                self.collider.nearest_object(&t).unwrap_or(0)
+            })
+            .collect();
+        let scores: Vec<f32> = kept.iter().map(|g| g.score).collect();
+        let ranked_index = select_ranked(&scores, &objects);
+        let ranked: Vec<Grasp> = ranked_index
+            .iter()
+            .map(|&i| Grasp {
+                object_id: objects[i] as i32,
+                ..kept[i]
+            })
+            .collect();
+        let qualities: Vec<f32> = ranked
+            .iter()
+            .map(|g| self.quality(g, g.object_id as u16))
+            .collect();
+        ViewScore {
+            precision: view_precision(&qualities),
+            ranked,
+            qualities,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::eval::ap::ApAccumulator;
+    use crate::geometry::Vector3;
+    use crate::synth::collide::{EMPTY_SAMPLE_SPACING, surface_samples};
+    use crate::synth::interim::rotation_from_approach;
+    use parry3d::shape::SharedShape;
+
+    fn judge_scene() -> (Scene, SceneCollider) {
+        // Two 4 cm cubes on the table, 20 cm apart.
+        let cube = SharedShape::cuboid(0.02, 0.02, 0.02);
+        let scene = Scene::from_poses(vec![
+            (0, cube.clone(), Isometry3::translation(-0.1, 0.0, 0.02)),
+            (0, cube, Isometry3::translation(0.1, 0.0, 0.02)),
+        ]);
+        let collider = SceneCollider::new(&scene, |_, s| {
+            surface_samples(s.as_ref(), EMPTY_SAMPLE_SPACING)
+        });
+        (scene, collider)
+    }
+
+    /// Camera straight above the origin looking down: camera frame = table frame
+    /// rotated 180° about x, at height 0.5.
+    fn camera() -> Isometry3 {
+        crate::synth::render::look_at(&Point3::new(0.0, -0.0001, 0.5), &Point3::origin())
+    }
+
+    /// A top-down grasp (table frame) on the cube at x, across its faces, as a
+    /// camera-frame grasp; `tilt` rotates the closing axis off the face normal.
+    fn top_grasp(x: f32, angle: f32, width: f32, score: f32) -> Grasp {
+        let cam = camera();
+        let r_table = rotation_from_approach(&Vector3::new(0.0, 0.0, -1.0), angle);
+        let t_table = Point3::new(x, 0.0, 0.04);
+        let camera_from_table = cam.inverse();
+        Grasp {
+            score,
+            width,
+            height: 0.02,
+            depth: 0.02,
+            rotation: camera_from_table.rotation.to_rotation_matrix().into_inner() * r_table,
+            translation: (camera_from_table * t_table).coords,
+            object_id: -1,
+        }
+    }
+
+    #[test]
+    fn parallel_faces_are_force_closure_at_the_lowest_mu() {
+        let (scene, collider) = judge_scene();
+        let judge = ViewJudge {
+            scene: &scene,
+            collider: &collider,
+            table_from_camera: camera(),
+        };
+        assert_eq!(judge.quality(&top_grasp(0.1, 0.0, 0.06, 1.0), 2), 0.2);
+        // Closing axis 30° off the face normal: contacts on two adjacent faces?
+        // No: a 30° tilt on a cube still hits the two opposite faces, each normal
+        // 30° off the line between the contacts, so μ ≥ tan 30° = 0.577 → 0.6.
+        assert_eq!(
+            judge.quality(&top_grasp(0.1, 30f32.to_radians(), 0.08, 1.0), 2),
+            0.6
+        );
+        // Too narrow: the fingers cut into the cube.
+        assert_eq!(judge.quality(&top_grasp(0.1, 0.0, 0.03, 1.0), 2), FAILED);
+        // Over empty table: empty grasp.
+        assert_eq!(judge.quality(&top_grasp(0.0, 0.0, 0.06, 1.0), 1), FAILED);
+    }
+
+    #[test]
+    fn a_hand_made_view_scores_as_computed_by_hand() {
+        let (scene, collider) = judge_scene();
+        let judge = ViewJudge {
+            scene: &scene,
+            collider: &collider,
+            table_from_camera: camera(),
+        };
+        // Cube 2: one good grasp (q 0.2) and a near-duplicate that NMS removes.
+        // Cube 1: a tilted grasp (q 0.6) and a colliding one.
+        let grasps = [
+            top_grasp(0.1, 0.0, 0.06, 0.9),
+            top_grasp(0.1, 0.05, 0.06, 0.8),
+            top_grasp(-0.1, 30f32.to_radians(), 0.08, 0.7),
+            top_grasp(-0.1, 90f32.to_radians(), 0.03, 0.6),
+        ];
+        let score = judge.score(&grasps);
+        assert_eq!(score.ranked.len(), 3);
+        assert_eq!(score.qualities, vec![0.2, 0.6, FAILED]);
+        assert_eq!(
+            score.ranked.iter().map(|g| g.object_id).collect::<Vec<_>>(),
+            vec![2, 1, 1]
+        );
+        let mut acc = ApAccumulator::default();
+        acc.add(&score.precision);
+        // μ = 0.2: 1/k; μ ≥ 0.6: 1 at k = 1, then 2/k.
+        let h: f64 = (1..=50).map(|k| 1.0 / k as f64).sum::<f64>() / 50.0;
+        let two: f64 = (1.0 + (2..=50).map(|k| 2.0 / k as f64).sum::<f64>()) / 50.0;
+        assert!((acc.ap_at(0.2) - 100.0 * h).abs() < 1e-3);
+        assert!((acc.ap_at(0.4) - 100.0 * h).abs() < 1e-3);
+        assert!((acc.ap_at(0.6) - 100.0 * two).abs() < 1e-3);
+        assert!((acc.ap() - 100.0 * (2.0 * h + 4.0 * two) / 6.0).abs() < 1e-3);
+    }
+}
