@@ -1,10 +1,130 @@
-//! `occugrasp eval`.
+//! `occugrasp eval`: GraspNet AP (and occupancy IoU / F1) of a planner on one
+//! or more stored splits of the synthetic benchmark.
+
+use crate::eval::planners::{GraspFiles, GraspSource, Oracle, RandomPlanner};
+use crate::eval::run::{SplitResult, evaluate_dataset};
+use crate::synth::dataset::read_manifest;
+use crate::synth::library::{LibrarySource, SplitArg};
+use anyhow::Context;
+use indicatif::{ProgressBar, ProgressStyle};
+use std::path::PathBuf;
+use std::str::FromStr;
+
+/// Which planner to score.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum PlannerArg {
+    /// Best collision-free label grasps (an upper bound).
+    Oracle,
+    /// Random poses near the observed points (a floor).
+    Random,
+    /// Grasp files from --grasps.
+    Files,
+}
 
 /// Arguments of `occugrasp eval`.
 #[derive(Debug, clap::Args)]
-pub struct Args {}
+pub struct Args {
+    /// Dataset directories written by `occugrasp synth` (one per split).
+    #[arg(long = "data", required = true, num_args = 1..)]
+    pub data: Vec<PathBuf>,
+    /// The planner.
+    #[arg(long, value_enum, default_value = "oracle")]
+    pub planner: PlannerArg,
+    /// Directory of grasp files `<DIR>/<split>/scene_XXXX/view_YY.npy` ((N, 17)
+    /// float32/float64 rows, graspnetAPI layout, camera frame); implies
+    /// `--planner files`.
+    #[arg(long)]
+    pub grasps: Option<PathBuf>,
+    /// Most views scored per split.
+    #[arg(long, default_value_t = usize::MAX)]
+    pub views: usize,
+    /// Seed of the random planner and the oracle's candidate draw.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Grasps per view of the random planner.
+    #[arg(long, default_value_t = 1024)]
+    pub random_grasps: usize,
+    /// Number of library objects (must match the datasets).
+    #[arg(long, default_value_t = 24)]
+    pub objects: usize,
+    /// Seed of the object library (must match the datasets).
+    #[arg(long, default_value_t = 0)]
+    pub library_seed: u64,
+    /// Label cache directory.
+    #[arg(long, default_value = "data/cache")]
+    pub cache: PathBuf,
+    /// Print one JSON object instead of a table.
+    #[arg(long)]
+    pub json: bool,
+}
 
 /// Runs `occugrasp eval`.
-pub fn run(_args: Args) -> anyhow::Result<()> {
-    anyhow::bail!("`occugrasp eval` is not built yet")
+pub fn run(args: Args) -> anyhow::Result<()> {
+    let mut results: Vec<SplitResult> = Vec::new();
+    for dir in &args.data {
+        let manifest = read_manifest(dir)?;
+        let split = SplitArg::from_str(&manifest.split).map_err(anyhow::Error::msg)?;
+        let source = LibrarySource::new(split.split(), args.objects, args.library_seed, &args.cache)?;
+        let names: Vec<String> = (0..crate::synth::dataset::ObjectSource::count(&source))
+            .map(|i| crate::synth::dataset::ObjectSource::name(&source, i))
+            .collect();
+        anyhow::ensure!(
+            names == manifest.objects,
+            "{}: the dataset was made from another object library (check --objects / --library-seed)",
+            dir.display()
+        );
+        let mut planner: Box<dyn GraspSource> = match (args.planner, &args.grasps) {
+            (_, Some(root)) => Box::new(GraspFiles { root: root.join(&manifest.split) }),
+            (PlannerArg::Files, None) => anyhow::bail!("--planner files needs --grasps DIR"),
+            (PlannerArg::Oracle, None) => Box::new(Oracle { per_object: 400, seed: args.seed }),
+            (PlannerArg::Random, None) => Box::new(RandomPlanner { count: args.random_grasps, seed: args.seed }),
+        };
+        let total = (manifest.scenes * manifest.views).min(args.views);
+        let bar = if args.json { ProgressBar::hidden() } else { ProgressBar::new(total as u64) };
+        bar.set_style(ProgressStyle::with_template("{msg} {wide_bar} {pos}/{len} views").context("progress template")?);
+        bar.set_message(format!("eval {} on {}", planner.name(), manifest.split));
+        let result = evaluate_dataset(dir, &source, planner.as_mut(), args.views, &|| bar.inc(1))
+            .with_context(|| format!("evaluating {}", dir.display()))?;
+        bar.finish_and_clear();
+        results.push(result);
+    }
+    if args.json {
+        let splits: Vec<serde_json::Value> = results.iter().map(SplitResult::to_json).collect();
+        let out = if splits.len() == 1 {
+            splits.into_iter().next().unwrap_or_default()
+        } else {
+            let views: usize = results.iter().map(|r| r.ap.views()).sum();
+            let mut all = crate::eval::ap::ApAccumulator::default();
+            results.iter().for_each(|r| all.merge(&r.ap));
+            serde_json::json!({
+                "views": views,
+                "ap": all.ap(),
+                "ap_0.8": all.ap_at(0.8),
+                "ap_0.4": all.ap_at(0.4),
+                "splits": splits,
+            })
+        };
+        println!("{out}");
+    } else {
+        println!("{:<8} {:>6} {:>7} {:>7} {:>7}  {:>6} {:>6}  {:>10}", "split", "views", "AP", "AP0.8", "AP0.4", "IoU", "F1", "score s/view");
+        for r in &results {
+            let (iou, f1) = if r.occupancy_views > 0 {
+                (format!("{:.3}", r.occupancy.iou()), format!("{:.3}", r.occupancy.f1()))
+            } else {
+                ("-".into(), "-".into())
+            };
+            println!(
+                "{:<8} {:>6} {:>7.2} {:>7.2} {:>7.2}  {:>6} {:>6}  {:>10.3}",
+                r.split,
+                r.ap.views(),
+                r.ap.ap(),
+                r.ap.ap_at(0.8),
+                r.ap.ap_at(0.4),
+                iou,
+                f1,
+                r.scoring_s / r.ap.views().max(1) as f64
+            );
+        }
+    }
+    Ok(())
 }

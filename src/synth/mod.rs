@@ -11,3 +11,4 @@ pub mod objects;
 pub mod render;
 pub mod scene;
 pub mod targets;
+pub mod preview;
