@@ -8,6 +8,7 @@ pub mod interim;
 pub mod labels;
 pub mod noise;
 pub mod objects;
+pub mod raycast;
 pub mod render;
 pub mod scene;
 pub mod targets;
