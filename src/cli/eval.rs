@@ -64,7 +64,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     for dir in &args.data {
         let manifest = read_manifest(dir)?;
         let split = SplitArg::from_str(&manifest.split).map_err(anyhow::Error::msg)?;
-        let source = LibrarySource::new(split.split(), args.objects, args.library_seed, &args.cache)?;
+        let source =
+            LibrarySource::new(split.split(), args.objects, args.library_seed, &args.cache)?;
         let names: Vec<String> = (0..crate::synth::dataset::ObjectSource::count(&source))
             .map(|i| crate::synth::dataset::ObjectSource::name(&source, i))
             .collect();
@@ -74,14 +75,29 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             dir.display()
         );
         let mut planner: Box<dyn GraspSource> = match (args.planner, &args.grasps) {
-            (_, Some(root)) => Box::new(GraspFiles { root: root.join(&manifest.split) }),
+            (_, Some(root)) => Box::new(GraspFiles {
+                root: root.join(&manifest.split),
+            }),
             (PlannerArg::Files, None) => anyhow::bail!("--planner files needs --grasps DIR"),
-            (PlannerArg::Oracle, None) => Box::new(Oracle { per_object: 400, seed: args.seed }),
-            (PlannerArg::Random, None) => Box::new(RandomPlanner { count: args.random_grasps, seed: args.seed }),
+            (PlannerArg::Oracle, None) => Box::new(Oracle {
+                per_object: 400,
+                seed: args.seed,
+            }),
+            (PlannerArg::Random, None) => Box::new(RandomPlanner {
+                count: args.random_grasps,
+                seed: args.seed,
+            }),
         };
         let total = (manifest.scenes * manifest.views).min(args.views);
-        let bar = if args.json { ProgressBar::hidden() } else { ProgressBar::new(total as u64) };
-        bar.set_style(ProgressStyle::with_template("{msg} {wide_bar} {pos}/{len} views").context("progress template")?);
+        let bar = if args.json {
+            ProgressBar::hidden()
+        } else {
+            ProgressBar::new(total as u64)
+        };
+        bar.set_style(
+            ProgressStyle::with_template("{msg} {wide_bar} {pos}/{len} views")
+                .context("progress template")?,
+        );
         bar.set_message(format!("eval {} on {}", planner.name(), manifest.split));
         let result = evaluate_dataset(dir, &source, planner.as_mut(), args.views, &|| bar.inc(1))
             .with_context(|| format!("evaluating {}", dir.display()))?;
@@ -106,10 +122,16 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         };
         println!("{out}");
     } else {
-        println!("{:<8} {:>6} {:>7} {:>7} {:>7}  {:>6} {:>6}  {:>10}", "split", "views", "AP", "AP0.8", "AP0.4", "IoU", "F1", "score s/view");
+        println!(
+            "{:<8} {:>6} {:>7} {:>7} {:>7}  {:>6} {:>6}  {:>10}",
+            "split", "views", "AP", "AP0.8", "AP0.4", "IoU", "F1", "score s/view"
+        );
         for r in &results {
             let (iou, f1) = if r.occupancy_views > 0 {
-                (format!("{:.3}", r.occupancy.iou()), format!("{:.3}", r.occupancy.f1()))
+                (
+                    format!("{:.3}", r.occupancy.iou()),
+                    format!("{:.3}", r.occupancy.f1()),
+                )
             } else {
                 ("-".into(), "-".into())
             };

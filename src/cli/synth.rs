@@ -4,7 +4,6 @@
 use crate::synth::dataset::{FORMAT, Manifest, ObjectSource, VERSION, generate_all};
 use crate::synth::library::{LibrarySource, SplitArg};
 use crate::synth::noise::NoiseModel;
-use crate::synth::render::Intrinsics;
 use anyhow::Context;
 use indicatif::{ProgressBar, ProgressStyle};
 use std::path::PathBuf;
@@ -66,7 +65,7 @@ impl Args {
             seed: self.seed,
             objects: (0..source.count()).map(|i| source.name(i)).collect(),
             objects_per_scene: (self.min_objects, self.max_objects),
-            intrinsics: Intrinsics::d435().downscaled(self.downscale),
+            intrinsics: crate::synth::render::benchmark_intrinsics(self.downscale),
             noise: NoiseModel::default(),
         }
     }
@@ -74,22 +73,40 @@ impl Args {
 
 /// Runs `occugrasp synth`.
 pub fn run(args: Args) -> anyhow::Result<()> {
-    anyhow::ensure!(args.downscale >= 1 && args.downscale <= 16, "--downscale must be in 1..=16");
+    anyhow::ensure!(
+        args.downscale >= 1 && args.downscale <= 16,
+        "--downscale must be in 1..=16"
+    );
     anyhow::ensure!(args.views >= 1, "--views must be at least 1");
     let started = Instant::now();
-    let source = LibrarySource::new(args.split.split(), args.objects, args.library_seed, &args.cache)?;
+    let source = LibrarySource::new(
+        args.split.split(),
+        args.objects,
+        args.library_seed,
+        &args.cache,
+    )?;
     let labels_s = started.elapsed().as_secs_f64();
     let manifest = args.manifest(&source);
     if let Some(scene) = args.preview {
-        return crate::synth::library::write_preview(&source, &manifest, scene, args.preview_grasps, &args.out);
+        return crate::synth::library::write_preview(
+            &source,
+            &manifest,
+            scene,
+            args.preview_grasps,
+            &args.out,
+        );
     }
     let bar = ProgressBar::new(args.scenes as u64);
     bar.set_style(
-        ProgressStyle::with_template("{msg} [{elapsed_precise}] {wide_bar} {pos}/{len} scenes (eta {eta})")
-            .context("progress template")?,
+        ProgressStyle::with_template(
+            "{msg} [{elapsed_precise}] {wide_bar} {pos}/{len} scenes (eta {eta})",
+        )
+        .context("progress template")?,
     );
     bar.set_message(format!("synth {}", manifest.split));
-    let done_before = (0..args.scenes).filter(|&i| crate::synth::dataset::scene_complete(&args.out, i)).count();
+    let done_before = (0..args.scenes)
+        .filter(|&i| crate::synth::dataset::scene_complete(&args.out, i))
+        .count();
     bar.inc(done_before as u64);
     let scenes_started = Instant::now();
     let generated = generate_all(&args.out, &source, &manifest, || bar.inc(1))?;

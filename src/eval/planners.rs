@@ -3,13 +3,14 @@
 //! the model.
 
 use crate::geometry::{Isometry3, Point3, Vector3};
+use crate::grasp::views::{
+    NUM_ANGLES, NUM_DEPTHS, angle_bin, depth_bin, rotation_from_approach, template_views,
+};
 use crate::grasp::{GRASP_HEIGHT, Grasp, MAX_WIDTH};
 use crate::model::output::Inference;
 use crate::synth::collide::SceneCollider;
-use crate::synth::interim::{
-    GRASPS_PER_POINT, NUM_ANGLES, NUM_DEPTHS, angle_of, depth_of, rotation_from_approach,
-    template_views,
-};
+use crate::synth::interim::GRASPS_PER_POINT;
+use crate::synth::objects::ObjectModel;
 use crate::synth::render::LabelledCloud;
 use crate::synth::scene::{Scene, random_rotation};
 use crate::synth::targets::SceneLabels;
@@ -34,6 +35,8 @@ pub struct ViewInput<'a> {
     pub labels: &'a SceneLabels,
     /// Collision geometry.
     pub collider: &'a SceneCollider,
+    /// The library objects, by library index.
+    pub models: &'a [ObjectModel],
 }
 
 /// A planner under evaluation: camera-frame grasps (and optionally occupancy)
@@ -96,12 +99,12 @@ impl GraspSource for Oracle {
                     .rotation
                     .to_rotation_matrix()
                     .into_inner()
-                    * rotation_from_approach(&-views[v], angle_of(a));
+                    * rotation_from_approach(&-views[v], angle_bin(a));
                 let grasp = Grasp {
                     score: 1.1 - labels.mu(g) as f32 / 10.0,
                     width: labels.labels.width[g].min(MAX_WIDTH),
                     height: GRASP_HEIGHT,
-                    depth: depth_of(d),
+                    depth: depth_bin(d),
                     rotation,
                     translation: (camera_from_object * labels.labels.points[p]).coords,
                     object_id: object.id as i32,
@@ -109,6 +112,7 @@ impl GraspSource for Oracle {
                 let judge = crate::eval::view::ViewJudge {
                     scene: view.scene,
                     collider: view.collider,
+                    models: view.models,
                     table_from_camera: view.table_from_camera,
                 };
                 let gripper = judge.gripper_pose(&grasp);
@@ -163,13 +167,48 @@ impl GraspSource for RandomPlanner {
                     score: rng.random(),
                     width: rng.random_range(0.01..=MAX_WIDTH),
                     height: GRASP_HEIGHT,
-                    depth: depth_of(rng.random_range(0..NUM_DEPTHS)),
+                    depth: depth_bin(rng.random_range(0..NUM_DEPTHS)),
                     rotation: random_rotation(&mut rng).to_rotation_matrix().into_inner(),
                     translation: p.coords + jitter,
                     object_id: -1,
                 }
             })
             .collect();
+        Ok(Inference {
+            grasps,
+            occupancy: None,
+            stage_ms: Vec::new(),
+        })
+    }
+}
+
+/// Grasps dumped to files, as graspnetAPI's `GraspGroup.save_npy` writes them:
+/// `<root>/scene_XXXX/view_YY.npy`, an (N, 17) float32 or float64 array of
+/// rows (score, width, height, depth, R row-major, t, object id) in the camera
+/// frame of that view. A missing file is an error, not an empty view.
+pub struct GraspFiles {
+    /// Directory holding `scene_XXXX/` folders (for one split).
+    pub root: std::path::PathBuf,
+}
+
+impl GraspFiles {
+    /// The file of one view.
+    pub fn path(&self, scene: usize, view: usize) -> std::path::PathBuf {
+        self.root
+            .join(format!("scene_{scene:04}"))
+            .join(format!("view_{view:02}.npy"))
+    }
+}
+
+impl GraspSource for GraspFiles {
+    fn name(&self) -> String {
+        format!("files:{}", self.root.display())
+    }
+
+    fn plan(&mut self, view: &ViewInput) -> anyhow::Result<Inference> {
+        let path = self.path(view.scene_index, view.view_index);
+        let grasps = crate::grasp::read_grasps_npy(&path)
+            .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
         Ok(Inference {
             grasps,
             occupancy: None,

@@ -67,7 +67,7 @@ pub fn evaluate_dataset(
             break;
         }
         let loaded = load_scene(dir, scene_index, source)?;
-        let collider = SceneCollider::new(&loaded.scene, |i, _| source.model_points(i));
+        let collider = SceneCollider::new(&loaded.scene, |i| source.model_points(i));
         for view_index in 0..loaded.meta.cameras.len() {
             if result.ap.views() >= max_views {
                 break 'scenes;
@@ -81,12 +81,14 @@ pub fn evaluate_dataset(
                 scene: &loaded.scene,
                 labels: &loaded.labels,
                 collider: &collider,
+                models: source.models(),
             };
             let inference = planner.plan(&input)?;
             let started = Instant::now();
             let judge = ViewJudge {
                 scene: &loaded.scene,
                 collider: &collider,
+                models: source.models(),
                 table_from_camera: view.table_from_camera,
             };
             let score = judge.score(&inference.grasps);

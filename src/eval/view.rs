@@ -14,9 +14,11 @@ use crate::eval::ap::{
     FAILED, FRICTION_STEPS, TOP_K, quality_from_angle, select_ranked, view_precision,
 };
 use crate::geometry::{Isometry3, Point3};
+use crate::grasp::nms::{NmsConfig, grasp_nms};
 use crate::grasp::{Grasp, MAX_WIDTH};
 use crate::synth::collide::{GripperPose, SceneCollider};
-use crate::synth::interim::{antipodal_angle, close_jaws, grasp_nms};
+use crate::synth::interim::{antipodal_angle, close_jaws};
+use crate::synth::objects::ObjectModel;
 use crate::synth::scene::Scene;
 
 /// The result of scoring one view.
@@ -36,6 +38,8 @@ pub struct ViewJudge<'a> {
     pub scene: &'a Scene,
     /// Its collision geometry and model points.
     pub collider: &'a SceneCollider,
+    /// The library objects, by library index (exact jaw closing).
+    pub models: &'a [ObjectModel],
     /// Camera pose in the table frame.
     pub table_from_camera: Isometry3,
 }
@@ -69,7 +73,10 @@ impl ViewJudge<'_> {
         let tip = gripper.translation + gripper.rotation.column(0) * gripper.depth;
         let centre = object_from_table * Point3::from(tip);
         let axis = object_from_table.rotation * gripper.rotation.column(1).into_owned();
-        close_jaws(object.shape.as_ref(), &centre, &axis, gripper.width)
+        let Some(model) = self.models.get(object.library_index) else {
+            return FAILED;
+        };
+        close_jaws(model, &centre, &axis, gripper.width)
             .and_then(|contacts| antipodal_angle(&contacts))
             .map_or(FAILED, quality_from_angle)
     }
@@ -84,7 +91,7 @@ impl ViewJudge<'_> {
                 ..*g
             })
             .collect();
-        let kept: Vec<Grasp> = grasp_nms(&clipped)
+        let kept: Vec<Grasp> = grasp_nms(&clipped, &NmsConfig::default())
             .into_iter()
             .map(|i| clipped[i])
             .collect();
@@ -121,21 +128,28 @@ mod tests {
     use super::*;
     use crate::eval::ap::ApAccumulator;
     use crate::geometry::Vector3;
-    use crate::synth::collide::{EMPTY_SAMPLE_SPACING, surface_samples};
-    use crate::synth::interim::rotation_from_approach;
-    use parry3d::shape::SharedShape;
+    use crate::grasp::views::rotation_from_approach;
+    use crate::synth::collide::EMPTY_SAMPLE_SPACING;
+    use crate::synth::collide::tests::box_model;
 
-    fn judge_scene() -> (Scene, SceneCollider) {
+    fn judge_scene() -> (Scene, SceneCollider, Vec<ObjectModel>) {
         // Two 4 cm cubes on the table, 20 cm apart.
-        let cube = SharedShape::cuboid(0.02, 0.02, 0.02);
+        let cube = box_model(0.04, 0.04, 0.04);
+        let points = cube.surface_points(EMPTY_SAMPLE_SPACING);
         let scene = Scene::from_poses(vec![
-            (0, cube.clone(), Isometry3::translation(-0.1, 0.0, 0.02)),
-            (0, cube, Isometry3::translation(0.1, 0.0, 0.02)),
+            (
+                0,
+                cube.shape.clone(),
+                Isometry3::translation(-0.1, 0.0, 0.02),
+            ),
+            (
+                0,
+                cube.shape.clone(),
+                Isometry3::translation(0.1, 0.0, 0.02),
+            ),
         ]);
-        let collider = SceneCollider::new(&scene, |_, s| {
-            surface_samples(s.as_ref(), EMPTY_SAMPLE_SPACING)
-        });
-        (scene, collider)
+        let collider = SceneCollider::new(&scene, |_| &points);
+        (scene, collider, vec![cube])
     }
 
     /// Camera straight above the origin looking down: camera frame = table frame
@@ -164,10 +178,11 @@ mod tests {
 
     #[test]
     fn parallel_faces_are_force_closure_at_the_lowest_mu() {
-        let (scene, collider) = judge_scene();
+        let (scene, collider, models) = judge_scene();
         let judge = ViewJudge {
             scene: &scene,
             collider: &collider,
+            models: &models,
             table_from_camera: camera(),
         };
         assert_eq!(judge.quality(&top_grasp(0.1, 0.0, 0.06, 1.0), 2), 0.2);
@@ -186,10 +201,11 @@ mod tests {
 
     #[test]
     fn a_hand_made_view_scores_as_computed_by_hand() {
-        let (scene, collider) = judge_scene();
+        let (scene, collider, models) = judge_scene();
         let judge = ViewJudge {
             scene: &scene,
             collider: &collider,
+            models: &models,
             table_from_camera: camera(),
         };
         // Cube 2: one good grasp (q 0.2) and a near-duplicate that NMS removes.

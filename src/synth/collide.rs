@@ -17,11 +17,11 @@
 //!
 //! Everything is in the table frame.
 
+use crate::geometry::convert::{point_to_parry, pose_to_parry};
 use crate::geometry::{Isometry3, Matrix3, Point3, Vector3};
-use crate::synth::interim::{point_to_glam, pose_to_glam};
 use crate::synth::scene::{Scene, TABLE_HALF_EXTENT};
 use parry3d::math::Pose3;
-use parry3d::shape::{Cuboid, Shape, SharedShape};
+use parry3d::shape::{Cuboid, SharedShape};
 
 /// Finger thickness along the closing axis (m).
 pub const FINGER_WIDTH: f32 = 0.01;
@@ -128,18 +128,19 @@ pub struct SceneCollider {
 
 impl SceneCollider {
     /// Prepares `scene`; `object_samples(library_index)` gives object-frame
-    /// surface samples at [`EMPTY_SAMPLE_SPACING`] (see [`surface_samples`]).
-    pub fn new(scene: &Scene, object_samples: impl Fn(usize, &SharedShape) -> Vec<Point3>) -> Self {
+    /// surface points at [`EMPTY_SAMPLE_SPACING`]
+    /// ([`crate::synth::objects::ObjectModel::surface_points`]).
+    pub fn new<'p>(scene: &Scene, object_samples: impl Fn(usize) -> &'p [Point3]) -> Self {
         let objects = scene
             .objects
             .iter()
             .map(|o| CollisionObject {
                 id: o.id,
                 shape: o.shape.clone(),
-                pose: pose_to_glam(&o.table_from_object),
+                pose: pose_to_parry(&o.table_from_object),
                 centre: o.sphere_centre,
                 radius: o.sphere_radius,
-                samples: object_samples(o.library_index, &o.shape)
+                samples: object_samples(o.library_index)
                     .iter()
                     .map(|p| o.table_from_object * p)
                     .collect(),
@@ -152,9 +153,18 @@ impl SceneCollider {
     /// other than `skip` (pass `None` to test every object).
     pub fn collides(&self, gripper: &GripperPose, skip: Option<u16>) -> bool {
         let boxes = gripper.part_boxes();
-        if boxes.iter().any(|(pose, half)| box_hits_table(pose, half)) {
-            return true;
-        }
+        boxes.iter().any(|(pose, half)| box_hits_table(pose, half))
+            || self.collides_with_objects(gripper, &boxes, skip)
+    }
+
+    /// Whether the gripper's fingers or palm meet an object other than `skip`
+    /// (the table ignored), e.g. for self-collision labels in an object frame.
+    pub fn collides_with_objects(
+        &self,
+        gripper: &GripperPose,
+        boxes: &[(Isometry3, Vector3); 3],
+        skip: Option<u16>,
+    ) -> bool {
         let (gc, gr) = gripper.bounding_sphere();
         for object in &self.objects {
             if Some(object.id) == skip {
@@ -164,16 +174,15 @@ impl SceneCollider {
             if (object.centre - gc).norm_squared() >= reach * reach {
                 continue;
             }
-            for (pose, half) in &boxes {
-                let box_radius = half.norm();
+            for (pose, half) in boxes {
                 let c = Point3::from(pose.translation.vector);
-                let reach = box_radius + object.radius;
+                let reach = half.norm() + object.radius;
                 if (object.centre - c).norm_squared() >= reach * reach {
                     continue;
                 }
-                let cuboid = Cuboid::new(point_to_glam(&Point3::from(*half)));
+                let cuboid = Cuboid::new(point_to_parry(&Point3::from(*half)));
                 let hit = parry3d::query::intersection_test(
-                    &pose_to_glam(pose),
+                    &pose_to_parry(pose),
                     &cuboid,
                     &object.pose,
                     object.shape.as_ref(),
@@ -226,57 +235,36 @@ impl SceneCollider {
     }
 }
 
-/// Surface samples of a shape, about one per `spacing`-sized voxel: grid
-/// points near the surface are projected onto it and de-duplicated per voxel.
-pub fn surface_samples(shape: &dyn Shape, spacing: f32) -> Vec<Point3> {
-    let aabb = shape.compute_local_aabb();
-    let lo = aabb.mins - spacing;
-    let n = ((aabb.maxs - aabb.mins) / spacing).ceil() + 2.0;
-    let mut keys = std::collections::HashSet::new();
-    let mut out = Vec::new();
-    let step = spacing / 2.0;
-    let (nx, ny, nz) = ((n.x * 2.0) as i32, (n.y * 2.0) as i32, (n.z * 2.0) as i32);
-    for i in 0..=nx {
-        for j in 0..=ny {
-            for k in 0..=nz {
-                let p = lo + parry3d::math::Vec3::new(i as f32, j as f32, k as f32) * step;
-                let proj = shape.project_local_point(p, false);
-                if proj.point.distance(p) > step {
-                    continue;
-                }
-                let q = proj.point;
-                let key = (
-                    (q.x / spacing).floor() as i32,
-                    (q.y / spacing).floor() as i32,
-                    (q.z / spacing).floor() as i32,
-                );
-                if keys.insert(key) {
-                    out.push(Point3::new(q.x, q.y, q.z));
-                }
-            }
-        }
-    }
-    out
-}
-
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
-    use crate::synth::interim::rotation_from_approach;
+    use crate::grasp::views::rotation_from_approach;
+    use crate::synth::objects::{Family, ObjectModel, ObjectSpec, Split};
 
-    fn one_box_scene() -> Scene {
-        // 4 cm wide (y), 6 cm long (x), 8 cm tall box standing on the table.
-        Scene::from_poses(vec![(
-            0,
-            SharedShape::cuboid(0.03, 0.02, 0.04),
-            Isometry3::translation(0.0, 0.0, 0.04),
-        )])
+    /// A library box of the given full edge lengths.
+    pub(crate) fn box_model(x: f32, y: f32, z: f32) -> ObjectModel {
+        let spec = ObjectSpec {
+            family: Family::Box,
+            dims: vec![x, y, z],
+            seed: 0,
+        };
+        ObjectModel::build(0, Split::Seen, spec).expect("valid box")
     }
 
-    fn collider(scene: &Scene) -> SceneCollider {
-        SceneCollider::new(scene, |_, s| {
-            surface_samples(s.as_ref(), EMPTY_SAMPLE_SPACING)
-        })
+    fn one_box_scene() -> (Scene, Vec<Point3>) {
+        // 4 cm wide (y), 6 cm long (x), 8 cm tall box standing on the table.
+        let model = box_model(0.06, 0.04, 0.08);
+        let points = model.surface_points(EMPTY_SAMPLE_SPACING);
+        let scene = Scene::from_poses(vec![(
+            0,
+            model.shape.clone(),
+            Isometry3::translation(0.0, 0.0, 0.04),
+        )]);
+        (scene, points)
+    }
+
+    fn collider(scene: &Scene, points: &[Point3]) -> SceneCollider {
+        SceneCollider::new(scene, |_| points)
     }
 
     /// A top-down grasp across the box's 4 cm (y) side, grasp point on the top face.
@@ -292,8 +280,8 @@ mod tests {
 
     #[test]
     fn a_grasp_around_the_box_is_free_and_not_empty() {
-        let scene = one_box_scene();
-        let c = collider(&scene);
+        let (scene, points) = one_box_scene();
+        let c = collider(&scene, &points);
         let g = top_down(0.06, 0.02);
         // Closing axis of this rotation: check it is along ±y so the jaws clear the 4 cm side.
         assert!(g.rotation.column(1).y.abs() > 0.99, "{:?}", g.rotation);
@@ -303,8 +291,8 @@ mod tests {
 
     #[test]
     fn a_gripper_through_the_box_collides() {
-        let scene = one_box_scene();
-        let c = collider(&scene);
+        let (scene, points) = one_box_scene();
+        let c = collider(&scene, &points);
         // Jaws narrower than the box: the fingers cut into it.
         assert!(c.collides(&top_down(0.03, 0.02), None));
         // The same gripper ignoring the box (its own object) is free.
@@ -314,7 +302,7 @@ mod tests {
     #[test]
     fn a_gripper_pushed_into_the_table_collides() {
         let scene = Scene::from_poses(vec![]);
-        let c = collider(&scene);
+        let c = collider(&scene, &[]);
         let rotation = rotation_from_approach(&Vector3::new(0.0, 0.0, -1.0), 0.0);
         let low = GripperPose {
             rotation,
@@ -329,18 +317,5 @@ mod tests {
         };
         assert!(!c.collides(&high, None));
         assert!(c.is_empty(&high));
-    }
-
-    #[test]
-    fn surface_samples_lie_on_the_surface_at_the_spacing() {
-        let ball = SharedShape::ball(0.03);
-        let samples = surface_samples(ball.as_ref(), 0.008);
-        assert!(
-            samples
-                .iter()
-                .all(|p| (p.coords.norm() - 0.03).abs() < 1e-4)
-        );
-        // Area 4π r² over spacing² ≈ 177 voxels touched; one sample each (±50 %).
-        assert!((90..=300).contains(&samples.len()), "{}", samples.len());
     }
 }

@@ -36,6 +36,7 @@ use crate::geometry::{Isometry3, Point3};
 use crate::synth::collide::SceneCollider;
 use crate::synth::interim::ObjectLabels;
 use crate::synth::noise::NoiseModel;
+use crate::synth::objects::ObjectModel;
 use crate::synth::render::{
     CameraCap, Intrinsics, LabelledCloud, Raycaster, depth_to_cloud, render_clean, workspace_crop,
 };
@@ -59,16 +60,24 @@ pub const CROP_MARGIN: f32 = 0.02;
 
 /// Where scenes draw their objects from: a library split with its label cache.
 pub trait ObjectSource: Sync {
-    /// Number of candidate objects.
-    fn count(&self) -> usize;
-    /// Readable name of object `index`.
-    fn name(&self, index: usize) -> String;
-    /// Exact shape of object `index` (object frame).
-    fn shape(&self, index: usize) -> SharedShape;
+    /// The candidate objects, by library index.
+    fn models(&self) -> &[ObjectModel];
     /// 8 mm surface points of object `index` (object frame), GraspNet's model cloud.
-    fn model_points(&self, index: usize) -> Vec<Point3>;
+    fn model_points(&self, index: usize) -> &[Point3];
     /// Grasp labels of object `index` (object frame), from the cache.
     fn labels(&self, index: usize) -> anyhow::Result<Arc<ObjectLabels>>;
+    /// Number of candidate objects.
+    fn count(&self) -> usize {
+        self.models().len()
+    }
+    /// Readable name of object `index`.
+    fn name(&self, index: usize) -> String {
+        self.models()[index].name.clone()
+    }
+    /// Exact shape of object `index` (object frame).
+    fn shape(&self, index: usize) -> SharedShape {
+        self.models()[index].shape.clone()
+    }
 }
 
 /// What to generate.
@@ -184,7 +193,7 @@ pub fn generate_scene(
         max_objects: manifest.objects_per_scene.1,
     };
     let scene = Scene::generate(&candidates, spec, &mut rng)?;
-    let collider = SceneCollider::new(&scene, |i, _| source.model_points(i));
+    let collider = SceneCollider::new(&scene, |i| source.model_points(i));
     let object_labels = scene
         .objects
         .iter()
@@ -578,27 +587,42 @@ pub fn generate_all(
 #[cfg(test)]
 pub(crate) mod tests {
     use super::*;
-    use crate::synth::collide::{EMPTY_SAMPLE_SPACING, surface_samples};
+    use crate::synth::collide::EMPTY_SAMPLE_SPACING;
     use crate::synth::interim::GRASPS_PER_POINT;
+    use crate::synth::objects::{Family, ObjectSpec, Split};
 
-    /// Primitive objects with synthetic labels (a few points, patterned μ).
-    pub(crate) struct ToySource;
+    /// A library box and sphere with synthetic labels (a few points, patterned μ).
+    pub(crate) struct ToySource {
+        models: Vec<ObjectModel>,
+        points: Vec<Vec<Point3>>,
+    }
+
+    impl ToySource {
+        pub(crate) fn new() -> Self {
+            let spec = |family, dims: Vec<f32>| ObjectSpec {
+                family,
+                dims,
+                seed: 0,
+            };
+            let models = vec![
+                ObjectModel::build(0, Split::Seen, spec(Family::Box, vec![0.04, 0.04, 0.04]))
+                    .unwrap(),
+                ObjectModel::build(1, Split::Seen, spec(Family::Sphere, vec![0.02])).unwrap(),
+            ];
+            let points = models
+                .iter()
+                .map(|m| m.surface_points(EMPTY_SAMPLE_SPACING))
+                .collect();
+            Self { models, points }
+        }
+    }
 
     impl ObjectSource for ToySource {
-        fn count(&self) -> usize {
-            2
+        fn models(&self) -> &[ObjectModel] {
+            &self.models
         }
-        fn name(&self, index: usize) -> String {
-            format!("toy-{index}")
-        }
-        fn shape(&self, index: usize) -> SharedShape {
-            match index {
-                0 => SharedShape::cuboid(0.02, 0.02, 0.02),
-                _ => SharedShape::ball(0.02),
-            }
-        }
-        fn model_points(&self, index: usize) -> Vec<Point3> {
-            surface_samples(self.shape(index).as_ref(), EMPTY_SAMPLE_SPACING)
+        fn model_points(&self, index: usize) -> &[Point3] {
+            &self.points[index]
         }
         fn labels(&self, index: usize) -> anyhow::Result<Arc<ObjectLabels>> {
             let points = vec![
@@ -624,9 +648,13 @@ pub(crate) mod tests {
             scenes: 2,
             views: 1,
             seed: 5,
-            objects: vec!["toy-0".into(), "toy-1".into()],
+            objects: ToySource::new()
+                .models
+                .iter()
+                .map(|m| m.name.clone())
+                .collect(),
             objects_per_scene: (2, 3),
-            intrinsics: Intrinsics::d435().downscaled(8),
+            intrinsics: crate::synth::render::benchmark_intrinsics(8),
             noise: NoiseModel::default(),
         }
     }
@@ -639,14 +667,15 @@ pub(crate) mod tests {
 
     #[test]
     fn a_scene_round_trips_through_the_files() {
+        let source = ToySource::new();
         let dir = temp_dir("roundtrip");
         let manifest = toy_manifest();
         prepare_dir(&dir, &manifest).unwrap();
-        let record = generate_scene(&ToySource, &manifest, 0).unwrap();
-        write_scene(&dir, 0, &ToySource, &record).unwrap();
+        let record = generate_scene(&source, &manifest, 0).unwrap();
+        write_scene(&dir, 0, &source, &record).unwrap();
         assert!(scene_complete(&dir, 0));
         assert_eq!(read_manifest(&dir).unwrap(), manifest);
-        let loaded = load_scene(&dir, 0, &ToySource).unwrap();
+        let loaded = load_scene(&dir, 0, &source).unwrap();
         assert_eq!(loaded.scene.objects.len(), record.scene.objects.len());
         for (a, b) in loaded.scene.objects.iter().zip(&record.scene.objects) {
             assert!(
@@ -681,16 +710,17 @@ pub(crate) mod tests {
 
     #[test]
     fn resume_skips_finished_scenes_and_refuses_other_configs() {
+        let source = ToySource::new();
         let dir = temp_dir("resume");
         let manifest = toy_manifest();
-        assert_eq!(generate_all(&dir, &ToySource, &manifest, || {}).unwrap(), 2);
+        assert_eq!(generate_all(&dir, &source, &manifest, || {}).unwrap(), 2);
         let stamp = std::fs::metadata(view_path(&dir, 1, 0))
             .unwrap()
             .modified()
             .unwrap();
         // Lose scene 0's marker: only scene 0 is redone.
         std::fs::remove_file(scene_dir(&dir, 0).join("scene.json")).unwrap();
-        assert_eq!(generate_all(&dir, &ToySource, &manifest, || {}).unwrap(), 1);
+        assert_eq!(generate_all(&dir, &source, &manifest, || {}).unwrap(), 1);
         assert_eq!(
             std::fs::metadata(view_path(&dir, 1, 0))
                 .unwrap()
@@ -703,7 +733,7 @@ pub(crate) mod tests {
             seed: 6,
             ..manifest
         };
-        assert!(generate_all(&dir, &ToySource, &other, || {}).is_err());
+        assert!(generate_all(&dir, &source, &other, || {}).is_err());
         let _ = std::fs::remove_dir_all(&dir);
     }
 }

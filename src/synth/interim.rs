@@ -1,86 +1,10 @@
-//! Stand-ins for pieces that the geometry/grasp/labels work provides on main
-//! (glam conversion, the 300 views, rotation from approach and angle). They
-//! exist only so that the scene, render and evaluation code can be written and
-//! tested before those land; each is deleted once its real twin is on main.
+//! Stand-ins for pieces that the labels work provides on main (per-object
+//! label arrays, jaw closing); they exist so that scenes, targets and the
+//! evaluator could be written and tested first, and go once the real ones land.
 
-use crate::geometry::{Isometry3, Matrix3, Point3, Vector3};
-use parry3d::math::{Pose3, Rot3, Vec3};
+use crate::geometry::{Point3, Vector3};
+use crate::grasp::views::{NUM_ANGLES, NUM_DEPTHS, NUM_VIEWS};
 
-/// nalgebra vector to parry's glam vector.
-pub fn to_glam(v: &Vector3) -> Vec3 {
-    Vec3::new(v.x, v.y, v.z)
-}
-
-/// nalgebra point to parry's glam vector.
-pub fn point_to_glam(p: &Point3) -> Vec3 {
-    Vec3::new(p.x, p.y, p.z)
-}
-
-/// parry's glam vector to a nalgebra point.
-pub fn point_from_glam(v: Vec3) -> Point3 {
-    Point3::new(v.x, v.y, v.z)
-}
-
-/// parry's glam vector to a nalgebra vector.
-pub fn from_glam(v: Vec3) -> Vector3 {
-    Vector3::new(v.x, v.y, v.z)
-}
-
-/// nalgebra isometry to parry's pose.
-pub fn pose_to_glam(iso: &Isometry3) -> Pose3 {
-    let q = iso.rotation.quaternion();
-    Pose3::from_parts(
-        to_glam(&iso.translation.vector),
-        Rot3::from_xyzw(q.i, q.j, q.k, q.w),
-    )
-}
-
-/// parry's pose to a nalgebra isometry.
-pub fn pose_from_glam(pose: &Pose3) -> Isometry3 {
-    let r = pose.rotation;
-    let q = nalgebra::Quaternion::new(r.w, r.x, r.y, r.z);
-    Isometry3::from_parts(
-        nalgebra::Translation3::new(pose.translation.x, pose.translation.y, pose.translation.z),
-        nalgebra::UnitQuaternion::from_quaternion(q),
-    )
-}
-
-/// Number of template views.
-pub const NUM_VIEWS: usize = 300;
-
-/// The 300 Fibonacci-sphere views (graspnet-spec §2.4).
-pub fn template_views() -> Vec<Vector3> {
-    let n = NUM_VIEWS as f64;
-    let phi = (5f64.sqrt() - 1.0) / 2.0;
-    (0..NUM_VIEWS)
-        .map(|i| {
-            let i = i as f64;
-            let z = (2.0 * i + 1.0) / n - 1.0;
-            let r = (1.0 - z * z).sqrt();
-            let a = 2.0 * std::f64::consts::PI * i * phi;
-            Vector3::new((r * a.cos()) as f32, (r * a.sin()) as f32, z as f32)
-        })
-        .collect()
-}
-
-/// Grasp rotation from an approach vector and an in-plane angle (spec §1.3).
-pub fn rotation_from_approach(approach: &Vector3, angle: f32) -> Matrix3 {
-    let a = approach.normalize();
-    let b = Vector3::new(-a.y, a.x, 0.0);
-    let b0 = if b.norm() < 1e-6 {
-        Vector3::new(0.0, 1.0, 0.0)
-    } else {
-        b.normalize()
-    };
-    let c0 = a.cross(&b0);
-    let (s, c) = angle.sin_cos();
-    Matrix3::from_columns(&[a, b0 * c + c0 * s, -b0 * s + c0 * c])
-}
-
-/// Angles per view and depths per angle of the grasp labels.
-pub const NUM_ANGLES: usize = 12;
-/// Depths per angle.
-pub const NUM_DEPTHS: usize = 4;
 /// Grasps per label point: 300 views × 12 angles × 4 depths.
 pub const GRASPS_PER_POINT: usize = NUM_VIEWS * NUM_ANGLES * NUM_DEPTHS;
 
@@ -106,22 +30,12 @@ impl ObjectLabels {
     }
 }
 
-/// In-plane angle of angle index `a` (rad).
-pub fn angle_of(a: usize) -> f32 {
-    a as f32 * std::f32::consts::PI / NUM_ANGLES as f32
-}
-
-/// Depth of depth index `d` (m).
-pub fn depth_of(d: usize) -> f32 {
-    (d + 1) as f32 * 0.01
-}
-
-/// Contacts of parallel jaws closed on `shape` (object frame): each jaw starts
-/// at `centre ± (width/2)·axis` and moves toward the centre until it touches
-/// the surface. Returns ((point, outward normal) per jaw) or `None` when a jaw
-/// meets nothing before the centre.
+/// Contacts of parallel jaws closed on `model` (object frame, exact ray
+/// casts): each jaw starts at `centre ± (width/2)·axis` and moves toward the
+/// centre until it touches the surface. Returns (point, outward normal) per
+/// jaw, or `None` when a jaw meets nothing before the centre.
 pub fn close_jaws(
-    shape: &dyn parry3d::shape::Shape,
+    model: &crate::synth::objects::ObjectModel,
     centre: &Point3,
     axis: &Vector3,
     width: f32,
@@ -130,12 +44,8 @@ pub fn close_jaws(
     let half = width / 2.0;
     let jaw = |sign: f32| {
         let start = centre + axis * (sign * half);
-        let ray = parry3d::query::Ray::new(point_to_glam(&start), to_glam(&(axis * -sign)));
-        let hit = shape.cast_local_ray_and_get_normal(&ray, half, false)?;
-        Some((
-            point_from_glam(ray.point_at(hit.time_of_impact)),
-            from_glam(hit.normal),
-        ))
+        let hit = model.cast_local_ray(&start, &(axis * -sign), half, false)?;
+        Some((hit.point, hit.normal))
     };
     Some([jaw(1.0)?, jaw(-1.0)?])
 }
@@ -154,22 +64,93 @@ pub fn antipodal_angle(contacts: &[(Point3, Vector3); 2]) -> Option<f32> {
     Some(angle(&contacts[0].1).max(angle(&contacts[1].1)))
 }
 
-/// Grasp NMS as graspnetAPI runs it (spec §5 step 2): indices kept, best first.
-pub fn grasp_nms(grasps: &[crate::grasp::Grasp]) -> Vec<usize> {
-    let mut order: Vec<usize> = (0..grasps.len()).collect();
-    order.sort_by(|&i, &j| grasps[j].score.total_cmp(&grasps[i].score));
-    let mut kept: Vec<usize> = Vec::new();
-    'next: for &j in &order {
-        for &i in &kept {
-            let (a, b) = (&grasps[i], &grasps[j]);
-            let trace = a.rotation.component_mul(&b.rotation).sum().clamp(-1.0, 3.0);
-            if (a.translation - b.translation).norm_squared() < 0.03 * 0.03
-                && ((trace - 1.0) / 2.0).acos() < std::f32::consts::FRAC_PI_6
-            {
-                continue 'next;
+/// Friction code of an antipodal contact angle: the smallest k in 1..=10 with
+/// angle ≤ atan(k/10), or 0.
+pub fn mu_code(angle: f32) -> u8 {
+    (1..=10u8)
+        .find(|&k| angle <= (k as f32 / 10.0).atan())
+        .unwrap_or(0)
+}
+
+/// A plain per-object labeller (stand-in for the labels module): up to
+/// `max_points` surface points at 5 mm, and for each of the 300·12·4 grasps
+/// the jaws closed from the full 0.1 m opening at the fingertip line, width
+/// = contact distance + 1 cm (≤ 0.1), μ from the antipodal angle, and
+/// self-collision of the evaluation gripper with the object.
+pub fn compute_labels(
+    model: &crate::synth::objects::ObjectModel,
+    max_points: usize,
+) -> ObjectLabels {
+    use crate::grasp::views::{angle_bin, depth_bin, rotation_from_approach, template_views};
+    use crate::synth::collide::{GripperPose, SceneCollider};
+    use crate::synth::scene::Scene;
+    use rayon::prelude::*;
+    let all = model.surface_points(0.005);
+    let stride = all.len().div_ceil(max_points.max(1)).max(1);
+    let points: Vec<Point3> = all.into_iter().step_by(stride).collect();
+    let scene = Scene::from_poses(vec![(
+        0,
+        model.shape.clone(),
+        crate::geometry::Isometry3::identity(),
+    )]);
+    let collider = SceneCollider::new(&scene, |_| &[]);
+    let views = template_views();
+    let per_point: Vec<(Vec<u8>, Vec<f32>, Vec<bool>)> = points
+        .par_iter()
+        .map(|p| {
+            let mut mu = Vec::with_capacity(GRASPS_PER_POINT);
+            let mut width = Vec::with_capacity(GRASPS_PER_POINT);
+            let mut self_collision = Vec::with_capacity(GRASPS_PER_POINT);
+            for view in views.iter() {
+                let approach = -view;
+                for a in 0..NUM_ANGLES {
+                    let rotation = rotation_from_approach(&approach, angle_bin(a));
+                    let axis = rotation.column(1).into_owned();
+                    for d in 0..NUM_DEPTHS {
+                        let depth = depth_bin(d);
+                        let centre = p + approach * depth;
+                        let (code, w) =
+                            match close_jaws(model, &centre, &axis, crate::grasp::MAX_WIDTH) {
+                                Some(c) => {
+                                    let w = (c[0].0 - c[1].0).norm() + 0.01;
+                                    let code = if w <= crate::grasp::MAX_WIDTH {
+                                        antipodal_angle(&c).map_or(0, mu_code)
+                                    } else {
+                                        0
+                                    };
+                                    (code, w.min(crate::grasp::MAX_WIDTH))
+                                }
+                                None => (0, crate::grasp::MAX_WIDTH),
+                            };
+                        let gripper = GripperPose {
+                            rotation,
+                            translation: p.coords,
+                            width: w,
+                            depth,
+                        };
+                        let hit = code > 0
+                            && collider.collides_with_objects(
+                                &gripper,
+                                &gripper.part_boxes(),
+                                None,
+                            );
+                        mu.push(code);
+                        width.push(w);
+                        self_collision.push(hit);
+                    }
+                }
             }
-        }
-        kept.push(j);
+            (mu, width, self_collision)
+        })
+        .collect();
+    let mut labels = ObjectLabels {
+        points,
+        ..Default::default()
+    };
+    for (mu, width, sc) in per_point {
+        labels.mu.extend(mu);
+        labels.width.extend(width);
+        labels.self_collision.extend(sc);
     }
-    kept
+    labels
 }

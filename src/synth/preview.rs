@@ -21,7 +21,11 @@ pub struct Image {
 
 impl Image {
     fn new(width: usize, height: usize) -> Self {
-        Self { width, height, rgb: vec![[0, 0, 0]; width * height] }
+        Self {
+            width,
+            height,
+            rgb: vec![[0, 0, 0]; width * height],
+        }
     }
 
     fn put(&mut self, x: i64, y: i64, c: [u8; 3]) {
@@ -47,8 +51,13 @@ impl Image {
 
     /// Writes an 8-bit RGB PNG.
     pub fn write_png(&self, path: &Path) -> anyhow::Result<()> {
-        let file = std::fs::File::create(path).with_context(|| format!("creating {}", path.display()))?;
-        let mut encoder = png::Encoder::new(std::io::BufWriter::new(file), self.width as u32, self.height as u32);
+        let file =
+            std::fs::File::create(path).with_context(|| format!("creating {}", path.display()))?;
+        let mut encoder = png::Encoder::new(
+            std::io::BufWriter::new(file),
+            self.width as u32,
+            self.height as u32,
+        );
         encoder.set_color(png::ColorType::Rgb);
         encoder.set_depth(png::BitDepth::Eight);
         let mut writer = encoder.write_header()?;
@@ -61,10 +70,22 @@ impl Image {
 /// A distinct colour per object id (0 = table: grey).
 fn id_colour(id: u16) -> [u8; 3] {
     const PALETTE: [[u8; 3]; 10] = [
-        [230, 25, 75], [60, 180, 75], [255, 225, 25], [0, 130, 200], [245, 130, 48],
-        [145, 30, 180], [70, 240, 240], [240, 50, 230], [210, 245, 60], [250, 190, 190],
+        [230, 25, 75],
+        [60, 180, 75],
+        [255, 225, 25],
+        [0, 130, 200],
+        [245, 130, 48],
+        [145, 30, 180],
+        [70, 240, 240],
+        [240, 50, 230],
+        [210, 245, 60],
+        [250, 190, 190],
     ];
-    if id == 0 { [110, 110, 110] } else { PALETTE[(id as usize - 1) % PALETTE.len()] }
+    if id == 0 {
+        [110, 110, 110]
+    } else {
+        PALETTE[(id as usize - 1) % PALETTE.len()]
+    }
 }
 
 /// Depth to a blue (near) .. yellow (far) ramp; black where missing.
@@ -73,18 +94,28 @@ fn depth_colour(z: f32, near: f32, far: f32) -> [u8; 3] {
         return [0, 0, 0];
     }
     let t = ((z - near) / (far - near).max(1e-6)).clamp(0.0, 1.0);
-    [(40.0 + 215.0 * t) as u8, (60.0 + 160.0 * t) as u8, (200.0 * (1.0 - t)) as u8]
+    [
+        (40.0 + 215.0 * t) as u8,
+        (60.0 + 160.0 * t) as u8,
+        (200.0 * (1.0 - t)) as u8,
+    ]
 }
 
 fn project(intrinsics: &Intrinsics, p: &Point3) -> Option<(f32, f32)> {
-    (p.z > 1e-3).then(|| (intrinsics.fx * p.x / p.z + intrinsics.cx, intrinsics.fy * p.y / p.z + intrinsics.cy))
+    (p.z > 1e-3).then(|| {
+        (
+            intrinsics.fx * p.x / p.z + intrinsics.cx,
+            intrinsics.fy * p.y / p.z + intrinsics.cy,
+        )
+    })
 }
 
 /// The outline of the evaluation gripper: two fingers, the palm and a stem,
 /// as camera-frame segments.
 pub fn gripper_segments(grasp: &Grasp) -> [(Point3, Point3); 4] {
     let (w, d) = (grasp.width / 2.0, grasp.depth);
-    let at = |x: f32, y: f32| Point3::from(grasp.translation + grasp.rotation * Vector3::new(x, y, 0.0));
+    let at =
+        |x: f32, y: f32| Point3::from(grasp.translation + grasp.rotation * Vector3::new(x, y, 0.0));
     [
         (at(-0.02, -w), at(d, -w)),
         (at(-0.02, w), at(d, w)),
@@ -113,7 +144,11 @@ pub fn preview(view: &ViewRecord, intrinsics: &Intrinsics, grasps: &[Grasp]) -> 
     for grasp in grasps {
         for (a, b) in gripper_segments(grasp) {
             if let (Some(a), Some(b)) = (project(intrinsics, &a), project(intrinsics, &b)) {
-                image.line((a.0 + w as f32, a.1), (b.0 + w as f32, b.1), [255, 255, 255]);
+                image.line(
+                    (a.0 + w as f32, a.1),
+                    (b.0 + w as f32, b.1),
+                    [255, 255, 255],
+                );
             }
         }
     }

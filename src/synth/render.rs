@@ -13,8 +13,8 @@
 //! nearest hit gives depth, the object id (0 = table) and the surface normal
 //! (used by the grazing-angle dropout of [`super::noise`]).
 
+use crate::geometry::convert::{pose_to_parry, vector_from_parry, vector_to_parry};
 use crate::geometry::{Isometry3, Point3, Vector3};
-use crate::synth::interim::{from_glam, pose_to_glam, to_glam};
 use crate::synth::scene::{Scene, TABLE_HALF_EXTENT, TABLE_ID, TABLE_THICKNESS};
 use parry3d::bounding_volume::Aabb;
 use parry3d::math::Pose3;
@@ -23,58 +23,13 @@ use parry3d::query::Ray;
 use parry3d::shape::SharedShape;
 use rand::Rng;
 
-/// Pinhole intrinsics of a depth camera (pixels).
-#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
-pub struct Intrinsics {
-    /// Image width (pixels).
-    pub width: u32,
-    /// Image height (pixels).
-    pub height: u32,
-    /// Focal length along x (pixels).
-    pub fx: f32,
-    /// Focal length along y (pixels).
-    pub fy: f32,
-    /// Principal point x (pixels).
-    pub cx: f32,
-    /// Principal point y (pixels).
-    pub cy: f32,
-}
+pub use crate::geometry::camera::Intrinsics;
 
-impl Intrinsics {
-    /// RealSense D435 at 1280×720 (graspnetAPI's values).
-    pub fn d435() -> Self {
-        Self {
-            width: 1280,
-            height: 720,
-            fx: 927.17,
-            fy: 927.37,
-            cx: 651.32,
-            cy: 349.62,
-        }
-    }
-
-    /// The same camera at `1/factor` of the resolution (integer factor).
-    pub fn downscaled(&self, factor: u32) -> Self {
-        let f = factor as f32;
-        Self {
-            width: self.width / factor,
-            height: self.height / factor,
-            fx: self.fx / f,
-            fy: self.fy / f,
-            cx: (self.cx + 0.5) / f - 0.5,
-            cy: (self.cy + 0.5) / f - 0.5,
-        }
-    }
-
-    /// The benchmark's camera: D435 at 640×360.
-    pub fn benchmark() -> Self {
-        Self::d435().downscaled(2)
-    }
-
-    /// Camera-frame point of pixel (u, v) at depth z.
-    pub fn back_project(&self, u: f32, v: f32, z: f32) -> Point3 {
-        Point3::new((u - self.cx) * z / self.fx, (v - self.cy) * z / self.fy, z)
-    }
+/// The benchmark's camera: the D435 at 1280×720 scaled by `1/downscale`
+/// (2 gives 640×360: fx 463.585, fy 463.685, cx 325.41, cy 174.56).
+pub fn benchmark_intrinsics(downscale: u32) -> Intrinsics {
+    let d435 = Intrinsics::realsense_d435();
+    d435.scaled_to(d435.width / downscale, d435.height / downscale)
 }
 
 /// How camera poses are drawn: on a spherical cap above the scene.
@@ -174,7 +129,7 @@ impl Raycaster {
         let mut ids = vec![TABLE_ID];
         for object in &scene.objects {
             shapes.push(object.shape.clone());
-            poses.push(pose_to_glam(&object.table_from_object));
+            poses.push(pose_to_parry(&object.table_from_object));
             ids.push(object.id);
         }
         let leaves: Vec<Aabb> = shapes
@@ -192,7 +147,7 @@ impl Raycaster {
 
     /// Nearest hit of the table-frame ray `origin + t·dir`, `t ∈ [0, max_toi]`.
     pub fn cast(&self, origin: &Point3, dir: &Vector3, max_toi: f32) -> Option<Hit> {
-        let ray = Ray::new(to_glam(&origin.coords), to_glam(dir));
+        let ray = Ray::new(vector_to_parry(&origin.coords), vector_to_parry(dir));
         let (leaf, _) = self.bvh.cast_ray(&ray, max_toi, |leaf, best| {
             let k = leaf as usize;
             self.shapes[k].cast_ray(&self.poses[k], &ray, best, true)
@@ -202,7 +157,7 @@ impl Raycaster {
         Some(Hit {
             toi: hit.time_of_impact,
             id: self.ids[k],
-            normal: from_glam(hit.normal),
+            normal: vector_from_parry(hit.normal),
         })
     }
 }
@@ -274,7 +229,7 @@ pub fn depth_to_cloud(intrinsics: &Intrinsics, depth: &[f32], ids: &[u16]) -> La
             if depth[k] > 0.0 {
                 cloud
                     .points
-                    .push(intrinsics.back_project(u as f32, v as f32, depth[k]));
+                    .push(intrinsics.backproject(u as f32, v as f32, depth[k]));
                 cloud.ids.push(ids[k]);
             }
         }
@@ -316,7 +271,7 @@ mod tests {
 
     #[test]
     fn intrinsics_scale_like_the_sensor() {
-        let half = Intrinsics::benchmark();
+        let half = benchmark_intrinsics(2);
         assert_eq!((half.width, half.height), (640, 360));
         assert!((half.fx - 463.585).abs() < 1e-3);
         assert!((half.cx - 325.41).abs() < 1e-3);
@@ -341,7 +296,7 @@ mod tests {
             Isometry3::translation(0.0, 0.0, 0.03),
         )]);
         let camera = look_at(&Point3::new(0.0, 0.0, 0.5), &Point3::new(0.0, 0.0, 0.0));
-        let intrinsics = Intrinsics::benchmark();
+        let intrinsics = benchmark_intrinsics(2);
         let clean = render_clean(&Raycaster::new(&scene), &intrinsics, &camera);
         let at = |u: u32, v: u32| clean.depth[(v * intrinsics.width + u) as usize];
         let id_at = |u: u32, v: u32| clean.ids[(v * intrinsics.width + u) as usize];
@@ -358,7 +313,7 @@ mod tests {
         assert!((at(cu + far, cv) - 0.5).abs() < 1e-5);
         assert_eq!(id_at(cu + far, cv), TABLE_ID);
         // Back-projection of the centre pixel lands on the face.
-        let p = camera * intrinsics.back_project(cu as f32, cv as f32, at(cu, cv));
+        let p = camera * intrinsics.backproject(cu as f32, cv as f32, at(cu, cv));
         assert!((p.z - 0.06).abs() < 1e-4);
     }
 }

@@ -10,8 +10,8 @@
 //! is a ChaCha8 seeded from those three, and rapier's solver is deterministic
 //! on one thread for the same inputs.
 
+use crate::geometry::convert::{point_to_parry, pose_from_parry, pose_to_parry, vector_to_parry};
 use crate::geometry::{Isometry3, Point3, UnitQuaternion, Vector3};
-use crate::synth::interim::{point_to_glam, pose_from_glam, pose_to_glam, to_glam};
 use parry3d::shape::SharedShape;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -65,7 +65,7 @@ impl SceneObject {
         shape: SharedShape,
         table_from_object: Isometry3,
     ) -> Self {
-        let sphere = shape.compute_bounding_sphere(&pose_to_glam(&table_from_object));
+        let sphere = shape.compute_bounding_sphere(&pose_to_parry(&table_from_object));
         let c = sphere.center();
         Self {
             id,
@@ -83,13 +83,13 @@ impl SceneObject {
             return false;
         }
         let local = self.table_from_object.inverse_transform_point(point);
-        self.shape.contains_local_point(point_to_glam(&local))
+        self.shape.contains_local_point(point_to_parry(&local))
     }
 
     /// Lowest z of the object's table-frame bounding box.
     pub fn min_z(&self) -> f32 {
         self.shape
-            .compute_aabb(&pose_to_glam(&self.table_from_object))
+            .compute_aabb(&pose_to_parry(&self.table_from_object))
             .mins
             .z
     }
@@ -212,7 +212,7 @@ impl Scene {
         for object in &self.objects {
             let aabb = object
                 .shape
-                .compute_aabb(&pose_to_glam(&object.table_from_object));
+                .compute_aabb(&pose_to_parry(&object.table_from_object));
             let lo = aabb.mins / voxel - 0.5;
             let hi = aabb.maxs / voxel - 0.5;
             for i in lo.x.ceil() as i32..=hi.x.floor() as i32 {
@@ -286,13 +286,11 @@ pub fn random_rotation(rng: &mut impl Rng) -> UnitQuaternion {
 /// body sleeps (or `SETTLE_MAX_STEPS`). Returns the final poses.
 pub fn settle(shapes: &[SharedShape], drops: &[Isometry3]) -> Vec<Isometry3> {
     let mut world = PhysicsWorld::new();
-    world.gravity = to_glam(&Vector3::new(0.0, 0.0, -9.81));
+    world.gravity = vector_to_parry(&Vector3::new(0.0, 0.0, -9.81));
     world.integration_parameters.dt = SETTLE_DT;
-    let table = world.insert_body(RigidBodyBuilder::fixed().translation(to_glam(&Vector3::new(
-        0.0,
-        0.0,
-        -TABLE_THICKNESS / 2.0,
-    ))));
+    let table = world.insert_body(RigidBodyBuilder::fixed().translation(vector_to_parry(
+        &Vector3::new(0.0, 0.0, -TABLE_THICKNESS / 2.0),
+    )));
     world.insert_collider(
         ColliderBuilder::cuboid(TABLE_HALF_EXTENT, TABLE_HALF_EXTENT, TABLE_THICKNESS / 2.0)
             .friction(0.8),
@@ -305,7 +303,7 @@ pub fn settle(shapes: &[SharedShape], drops: &[Isometry3]) -> Vec<Isometry3> {
             world
                 .insert(
                     RigidBodyBuilder::dynamic()
-                        .pose(pose_to_glam(pose))
+                        .pose(pose_to_parry(pose))
                         .ccd_enabled(true)
                         .linear_damping(2.0)
                         .angular_damping(20.0),
@@ -325,7 +323,7 @@ pub fn settle(shapes: &[SharedShape], drops: &[Isometry3]) -> Vec<Isometry3> {
     }
     handles
         .iter()
-        .map(|&h| pose_from_glam(world.bodies[h].position()))
+        .map(|&h| pose_from_parry(world.bodies[h].position()))
         .collect()
 }
 
@@ -344,13 +342,11 @@ pub(crate) fn residual_motion(shapes: &[SharedShape], poses: &[Isometry3]) -> f3
 #[cfg(test)]
 fn settle_steps(shapes: &[SharedShape], poses: &[Isometry3], steps: usize) -> Vec<Isometry3> {
     let mut world = PhysicsWorld::new();
-    world.gravity = to_glam(&Vector3::new(0.0, 0.0, -9.81));
+    world.gravity = vector_to_parry(&Vector3::new(0.0, 0.0, -9.81));
     world.integration_parameters.dt = SETTLE_DT;
-    let table = world.insert_body(RigidBodyBuilder::fixed().translation(to_glam(&Vector3::new(
-        0.0,
-        0.0,
-        -TABLE_THICKNESS / 2.0,
-    ))));
+    let table = world.insert_body(RigidBodyBuilder::fixed().translation(vector_to_parry(
+        &Vector3::new(0.0, 0.0, -TABLE_THICKNESS / 2.0),
+    )));
     world.insert_collider(
         ColliderBuilder::cuboid(TABLE_HALF_EXTENT, TABLE_HALF_EXTENT, TABLE_THICKNESS / 2.0),
         Some(table),
@@ -361,7 +357,7 @@ fn settle_steps(shapes: &[SharedShape], poses: &[Isometry3], steps: usize) -> Ve
         .map(|(s, p)| {
             world
                 .insert(
-                    RigidBodyBuilder::dynamic().pose(pose_to_glam(p)),
+                    RigidBodyBuilder::dynamic().pose(pose_to_parry(p)),
                     ColliderBuilder::new(s.clone()).density(500.0).friction(0.8),
                 )
                 .0
@@ -372,7 +368,7 @@ fn settle_steps(shapes: &[SharedShape], poses: &[Isometry3], steps: usize) -> Ve
     }
     handles
         .iter()
-        .map(|&h| pose_from_glam(world.bodies[h].position()))
+        .map(|&h| pose_from_parry(world.bodies[h].position()))
         .collect()
 }
 

@@ -20,11 +20,11 @@
 //! scene collision mask sets colliding grasps to 0, as GSNet does.
 
 use crate::geometry::{Isometry3, Matrix3, Point3};
-use crate::synth::collide::{GripperPose, SceneCollider};
-use crate::synth::interim::{
-    GRASPS_PER_POINT, NUM_ANGLES, NUM_DEPTHS, NUM_VIEWS, ObjectLabels, angle_of, depth_of,
-    rotation_from_approach, template_views,
+use crate::grasp::views::{
+    NUM_ANGLES, NUM_DEPTHS, NUM_VIEWS, angle_bin, depth_bin, rotation_from_approach, template_views,
 };
+use crate::synth::collide::{GripperPose, SceneCollider};
+use crate::synth::interim::{GRASPS_PER_POINT, ObjectLabels};
 use crate::synth::scene::Scene;
 use rayon::prelude::*;
 use std::sync::Arc;
@@ -94,7 +94,7 @@ impl SceneLabels {
                         for (v, view) in views.iter().enumerate() {
                             let approach = pose.rotation * -view;
                             for a in 0..NUM_ANGLES {
-                                let rotation = rotation_from_approach(&approach, angle_of(a));
+                                let rotation = rotation_from_approach(&approach, angle_bin(a));
                                 for d in 0..NUM_DEPTHS {
                                     let local = ((v * NUM_ANGLES) + a) * NUM_DEPTHS + d;
                                     let g = p * GRASPS_PER_POINT + local;
@@ -105,7 +105,7 @@ impl SceneLabels {
                                         rotation,
                                         translation: point.coords,
                                         width: labels.width[g],
-                                        depth: depth_of(d),
+                                        depth: depth_bin(d),
                                     };
                                     if collider.collides(&gripper, Some(object.id)) {
                                         bits[local / 8] |= 1 << (local % 8);

@@ -1,0 +1,228 @@
+//! The object library of one split with its per-object labels and 8 mm model
+//! points, as the [`ObjectSource`] that dataset generation and evaluation use;
+//! plus the scene preview.
+
+use crate::geometry::Point3;
+use crate::grasp::nms::{NmsConfig, grasp_nms};
+use crate::synth::collide::{EMPTY_SAMPLE_SPACING, SceneCollider};
+use crate::synth::dataset::{Manifest, ObjectSource, generate_scene};
+use crate::synth::interim::{ObjectLabels, compute_labels};
+use crate::synth::objects::{ObjectModel, Split, library};
+use anyhow::Context;
+use rayon::prelude::*;
+use std::path::Path;
+use std::sync::Arc;
+
+/// Label points per object of the stand-in labeller.
+const LABEL_POINTS: usize = 64;
+
+/// `--split` on the command line.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum SplitArg {
+    /// Training families and size ranges.
+    Seen,
+    /// Training families, proportions outside the training ranges.
+    Similar,
+    /// Families never used in training.
+    Novel,
+}
+
+impl SplitArg {
+    /// The library split.
+    pub fn split(self) -> Split {
+        match self {
+            SplitArg::Seen => Split::Seen,
+            SplitArg::Similar => Split::Similar,
+            SplitArg::Novel => Split::Novel,
+        }
+    }
+
+    /// Lower-case name.
+    pub fn name(self) -> &'static str {
+        self.split().name()
+    }
+}
+
+impl std::str::FromStr for SplitArg {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "seen" => Ok(SplitArg::Seen),
+            "similar" => Ok(SplitArg::Similar),
+            "novel" => Ok(SplitArg::Novel),
+            other => Err(format!("unknown split `{other}` (seen, similar, novel)")),
+        }
+    }
+}
+
+/// The first `count` objects of a split, with labels and model points.
+pub struct LibrarySource {
+    models: Vec<ObjectModel>,
+    points: Vec<Vec<Point3>>,
+    labels: Vec<Arc<ObjectLabels>>,
+}
+
+impl LibrarySource {
+    /// Builds the library and computes (or loads from `cache`) every object's labels.
+    pub fn new(split: Split, count: usize, seed: u64, cache: &Path) -> anyhow::Result<Self> {
+        anyhow::ensure!(count >= 1, "the library needs at least one object");
+        let models = library(split, count, seed);
+        let points = models
+            .par_iter()
+            .map(|m| m.surface_points(EMPTY_SAMPLE_SPACING))
+            .collect();
+        std::fs::create_dir_all(cache).with_context(|| format!("creating {}", cache.display()))?;
+        let labels = models
+            .par_iter()
+            .map(|m| cached_labels(m, cache).map(Arc::new))
+            .collect::<anyhow::Result<Vec<_>>>()?;
+        Ok(Self {
+            models,
+            points,
+            labels,
+        })
+    }
+}
+
+fn cached_labels(model: &ObjectModel, cache: &Path) -> anyhow::Result<ObjectLabels> {
+    use candle_core::{Device, Tensor};
+    let key = format!("{:?}", model.spec);
+    let hash = key.bytes().fold(0xcbf2_9ce4_8422_2325u64, |h, b| {
+        (h ^ b as u64).wrapping_mul(0x100_0000_01b3)
+    });
+    let path = cache.join(format!(
+        "interim-labels-{}-{hash:016x}.safetensors",
+        model.name
+    ));
+    if path.is_file() {
+        let t = candle_core::safetensors::load(&path, &Device::Cpu)
+            .with_context(|| format!("reading {}", path.display()))?;
+        let get = |n: &str| {
+            t.get(n)
+                .with_context(|| format!("{}: missing {n}", path.display()))
+        };
+        let xyz = get("points")?.flatten_all()?.to_vec1::<f32>()?;
+        return Ok(ObjectLabels {
+            points: xyz
+                .chunks_exact(3)
+                .map(|c| Point3::new(c[0], c[1], c[2]))
+                .collect(),
+            mu: get("mu")?.flatten_all()?.to_vec1::<u8>()?,
+            width: get("width")?.flatten_all()?.to_vec1::<f32>()?,
+            self_collision: get("self_collision")?
+                .flatten_all()?
+                .to_vec1::<u8>()?
+                .into_iter()
+                .map(|b| b != 0)
+                .collect(),
+        });
+    }
+    let labels = compute_labels(model, LABEL_POINTS);
+    let cpu = Device::Cpu;
+    let mut t = std::collections::HashMap::new();
+    let xyz: Vec<f32> = labels.points.iter().flat_map(|p| [p.x, p.y, p.z]).collect();
+    t.insert(
+        "points".to_string(),
+        Tensor::from_vec(xyz, (labels.points.len(), 3), &cpu)?,
+    );
+    t.insert(
+        "mu".to_string(),
+        Tensor::from_vec(labels.mu.clone(), labels.mu.len(), &cpu)?,
+    );
+    t.insert(
+        "width".to_string(),
+        Tensor::from_vec(labels.width.clone(), labels.width.len(), &cpu)?,
+    );
+    let sc: Vec<u8> = labels.self_collision.iter().map(|&b| b as u8).collect();
+    t.insert(
+        "self_collision".to_string(),
+        Tensor::from_vec(sc, labels.self_collision.len(), &cpu)?,
+    );
+    let tmp = path.with_extension("tmp");
+    candle_core::safetensors::save(&t, &tmp)?;
+    std::fs::rename(&tmp, &path)?;
+    Ok(labels)
+}
+
+impl ObjectSource for LibrarySource {
+    fn models(&self) -> &[ObjectModel] {
+        &self.models
+    }
+    fn model_points(&self, index: usize) -> &[Point3] {
+        &self.points[index]
+    }
+    fn labels(&self, index: usize) -> anyhow::Result<Arc<ObjectLabels>> {
+        self.labels
+            .get(index)
+            .cloned()
+            .with_context(|| format!("no object {index} in the library"))
+    }
+}
+
+/// Renders view 0 of scene `scene` and draws `count` oracle label grasps
+/// (spread over the objects by NMS) into a PNG at `out`.
+pub fn write_preview(
+    source: &dyn ObjectSource,
+    manifest: &Manifest,
+    scene: usize,
+    count: usize,
+    out: &Path,
+) -> anyhow::Result<()> {
+    use crate::eval::planners::{GraspSource, Oracle, ViewInput};
+    let one_view = Manifest {
+        views: 1,
+        ..manifest.clone()
+    };
+    let record = generate_scene(source, &one_view, scene)?;
+    let view = &record.views[0];
+    let collider = SceneCollider::new(&record.scene, |i| source.model_points(i));
+    let input = ViewInput {
+        scene_index: scene,
+        view_index: 0,
+        cloud: &view.cloud,
+        table_from_camera: view.table_from_camera,
+        scene: &record.scene,
+        labels: &record.labels,
+        collider: &collider,
+        models: source.models(),
+    };
+    let grasps = Oracle {
+        per_object: 50,
+        seed: 0,
+    }
+    .plan(&input)?
+    .grasps;
+    // Round-robin over objects after NMS, so every object shows a grasp.
+    let kept: Vec<_> = grasp_nms(&grasps, &NmsConfig::default())
+        .into_iter()
+        .map(|i| grasps[i])
+        .collect();
+    let mut chosen = Vec::new();
+    for round in 0.. {
+        let before = chosen.len();
+        for o in &record.scene.objects {
+            if let Some(g) = kept
+                .iter()
+                .filter(|g| g.object_id == o.id as i32)
+                .nth(round)
+                && chosen.len() < count
+            {
+                chosen.push(*g);
+            }
+        }
+        if chosen.len() == before || chosen.len() >= count {
+            break;
+        }
+    }
+    let image = crate::synth::preview::preview(view, &manifest.intrinsics, &chosen);
+    image.write_png(out)?;
+    println!(
+        "preview of {} scene {scene}: {} objects, {} cloud points, {} grasps drawn -> {}",
+        manifest.split,
+        record.scene.objects.len(),
+        view.cloud.points.len(),
+        chosen.len(),
+        out.display()
+    );
+    Ok(())
+}
