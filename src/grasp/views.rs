@@ -140,6 +140,15 @@ mod tests {
         let r = rotation_from_approach(&Vector3::new(0.0, 0.0, 1.0), 0.0);
         let expected = Matrix3::new(0.0, 0.0, -1.0, 0.0, 1.0, 0.0, 1.0, 0.0, 0.0);
         assert!((r - expected).norm() < 1e-7, "{r}");
+        // A horizontal approach along +x: b0 = (0, 1, 0), c0 = (0, 0, 1), R = I.
+        let r = rotation_from_approach(&Vector3::new(2.0, 0.0, 0.0), 0.0);
+        assert!((r - Matrix3::identity()).norm() < 1e-7, "{r}");
+        // Along +y: b0 = (−1, 0, 0), c0 = (0, 0, 1).
+        let r = rotation_from_approach(&Vector3::new(0.0, 1.0, 0.0), 0.0);
+        assert!(
+            (r.column(1) - Vector3::new(-1.0, 0.0, 0.0)).norm() < 1e-7,
+            "{r}"
+        );
         // θ = π/2 turns the closing axis onto c0.
         let r = rotation_from_approach(&Vector3::new(0.0, 0.0, 1.0), std::f32::consts::FRAC_PI_2);
         assert!((r.column(1) - Vector3::new(-1.0, 0.0, 0.0)).norm() < 1e-6);

@@ -3,6 +3,7 @@
 //! the on-disk dataset format and the preview image.
 
 pub mod collide;
+pub mod contact;
 pub mod dataset;
 pub mod interim;
 pub mod labels;

@@ -531,6 +531,11 @@ impl ObjectModel {
         })
     }
 
+    /// The closed-form query form of the shape (ray casts, containment).
+    pub fn exact(&self) -> &ExactShape {
+        &self.exact
+    }
+
     /// Casts a ray given in frame F against the object placed at `pose`
     /// (object frame -> F); the hit is reported in F.
     pub fn cast_ray(
