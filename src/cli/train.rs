@@ -36,6 +36,21 @@ pub struct Options {
     /// Training dataset directories (`occugrasp synth` output).
     #[arg(long, num_args = 1.., default_value = "data/train")]
     pub data: Vec<PathBuf>,
+    /// Number of library objects the datasets were made from.
+    #[arg(long, default_value_t = 24)]
+    pub objects: usize,
+    /// Seed of the object library the datasets were made from.
+    #[arg(long, default_value_t = 0)]
+    pub library_seed: u64,
+    /// Label cache directory.
+    #[arg(long, default_value = "data/cache")]
+    pub cache: PathBuf,
+    /// Query voxels sampled per view for the occupancy loss (paper: 15,000).
+    #[arg(long, default_value_t = crate::train::objective::PAPER_QUERY_SAMPLE)]
+    pub max_queries: usize,
+    /// Train without GSNet's mirror / rotation augmentation.
+    #[arg(long)]
+    pub no_augment: bool,
     /// Held-out dataset for validation during training (none: no validation).
     #[arg(long)]
     pub val_data: Option<PathBuf>,

@@ -115,36 +115,13 @@ impl Augmentation {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::grasp::views::{rotation_from_approach, template_views};
     use rand::SeedableRng;
-
-    /// The Fibonacci template views (spec §2.4).
-    fn views() -> Vec<Vector3> {
-        let n = 300.0f64;
-        let phi = (5f64.sqrt() - 1.0) / 2.0;
-        (0..300)
-            .map(|i| {
-                let i = i as f64;
-                let z = (2.0 * i + 1.0) / n - 1.0;
-                let r = (1.0 - z * z).sqrt();
-                let a = 2.0 * std::f64::consts::PI * i * phi;
-                Vector3::new((r * a.cos()) as f32, (r * a.sin()) as f32, z as f32)
-            })
-            .collect()
-    }
 
     /// Rx(θ), the in-plane rotation about the approach.
     fn rotation_x(theta: f32) -> Matrix3 {
         let (s, c) = theta.sin_cos();
         Matrix3::new(1.0, 0.0, 0.0, 0.0, c, -s, 0.0, s, c)
-    }
-
-    /// R(a, θ) of spec §1.3.
-    fn grasp_rotation(approach: &Vector3, angle: f32) -> Matrix3 {
-        let a = approach.normalize();
-        let b0 = Vector3::new(-a.y, a.x, 0.0).normalize();
-        let c0 = a.cross(&b0);
-        let (s, c) = angle.sin_cos();
-        Matrix3::from_columns(&[a, b0 * c + c0 * s, -b0 * s + c0 * c])
     }
 
     #[test]
@@ -178,7 +155,7 @@ mod tests {
         // must equal (up to the jaws' half-turn symmetry, a sign on y and z)
         // the grasp at angle_map⁻¹ of the mapped crop rotation.
         let approach = Vector3::new(0.3, -0.2, 0.9);
-        let crop = grasp_rotation(&approach, 0.0);
+        let crop = rotation_from_approach(&approach, 0.0);
         for mirrored in [false, true] {
             let aug = Augmentation::new(mirrored, 0.35);
             let map = aug.angle_map(12);
@@ -202,7 +179,7 @@ mod tests {
 
     #[test]
     fn view_map_is_the_identity_without_augmentation_and_tracks_the_rotation() {
-        let views = views();
+        let views = template_views();
         let identity = Augmentation::identity().view_map(&views);
         assert!(identity.iter().enumerate().all(|(j, &k)| j == k));
         let aug = Augmentation::new(true, -0.3);

@@ -8,15 +8,19 @@
 //! - [`loader`]: per-epoch shuffling and the prefetching loader thread.
 //! - [`checkpoint`]: weights + moments + step + RNG in one atomic file.
 //! - [`log`]: resumable CSV logs; [`plot`] and [`curves`]: the loss-curve PNG.
+//! - [`data`]: training views from the benchmark files; [`objective`]: the
+//!   network's loss on one view (targets assembled between the two stages).
 //! - [`trainer`]: the loop; [`session`]: `occugrasp train` end to end.
 
 pub mod adam;
 pub mod augment;
 pub mod checkpoint;
 pub mod curves;
+pub mod data;
 pub mod loader;
 pub mod log;
 pub mod loss;
+pub mod objective;
 pub mod plot;
 pub mod session;
 pub mod trainer;

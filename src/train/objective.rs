@@ -1,0 +1,229 @@
+//! One training step of [`GraspNet`] on one view: the two-stage forward with
+//! the targets assembled in between, as GSNet does it (spec §3.3–§3.6) plus
+//! the paper's occupancy and refinement terms (spec §6).
+//!
+//! 1. Stage 1 on the augmented cloud → objectness, graspness, grasp points,
+//!    view scores. L_a = CE(objectness) + smooth-L1(graspness on object points).
+//! 2. Each grasp point (mapped back to the label frame by Aᵀ) takes the
+//!    labels of its nearest label point; its 300 view targets are re-indexed
+//!    to the augmented frame's template views. L_v (before refinement).
+//! 3. A view per grasp point is sampled from its min-max normalised predicted
+//!    scores (GSNet); the labels at that view give the crop rotation (mapped
+//!    into the augmented frame) and the 12×4 μ / widths (angles re-indexed
+//!    under a mirror).
+//! 4. Full variant: the local region at those rotations, at most
+//!    `max_queries` of its voxels sampled, their exact occupancy as targets.
+//!    Stage 2 crops the refined pass at the same label rotations, so the
+//!    grasp head is always trained where its labels are. L_o and the refined
+//!    half of L_v.
+//! 5. Score / width targets (normalised-log μ, 10·width); L_s and L_w.
+
+use std::collections::BTreeMap;
+
+use anyhow::Context;
+use candle_core::{DType, Device, Tensor, Var};
+use rand::Rng;
+use rand_chacha::ChaCha8Rng;
+
+use super::data::TrainSample;
+use super::loss::{LossParts, bce_with_logits, cross_entropy, grasp_targets, masked_mean, smooth_l1};
+use super::trainer::Objective;
+use crate::geometry::{Matrix3, Point3, Vector3};
+use crate::grasp::MAX_WIDTH;
+use crate::grasp::views::template_views;
+use crate::model::{GraspNet, Mode, QueryVoxels, Variant};
+use crate::synth::targets::ViewTargets;
+
+/// The paper's query-voxel sample per scene during training.
+pub const PAPER_QUERY_SAMPLE: usize = 15_000;
+
+/// The trainable network and what its loss needs besides the sample.
+pub struct GraspObjective {
+    pub net: GraspNet,
+    /// Query voxels sampled per view (full variant).
+    pub max_queries: usize,
+    views: Vec<Vector3>,
+}
+
+impl GraspObjective {
+    pub fn new(net: GraspNet, max_queries: usize) -> Self {
+        let views = template_views().to_vec();
+        Self { net, max_queries, views }
+    }
+}
+
+/// Index drawn from weights ∝ (s − min)/(max − min + 1e-8) (GSNet's view
+/// sampling); the argmax when every weight is zero.
+pub fn sample_view(scores: &[f32], rng: &mut impl Rng) -> usize {
+    let (lo, hi) = scores.iter().fold((f32::INFINITY, f32::NEG_INFINITY), |(lo, hi), &s| (lo.min(s), hi.max(s)));
+    let weights: Vec<f32> = scores.iter().map(|&s| (s - lo) / (hi - lo + 1e-8)).collect();
+    let total: f32 = weights.iter().sum();
+    if !(total > 0.0) {
+        return scores.iter().enumerate().max_by(|a, b| a.1.total_cmp(b.1)).map_or(0, |(i, _)| i);
+    }
+    let mut pick = rng.random_range(0.0..total);
+    for (i, w) in weights.iter().enumerate() {
+        if pick < *w {
+            return i;
+        }
+        pick -= w;
+    }
+    weights.iter().rposition(|w| *w > 0.0).unwrap_or(0)
+}
+
+/// Per-seed targets of one view in the augmented frame.
+struct SeedTargets {
+    /// `(M, V)` view graspness.
+    view: Vec<f32>,
+    /// Crop rotations at the sampled views.
+    rotations: Vec<Matrix3>,
+    /// `(M, A·D)` μ and widths (m) at the sampled views, augmented angle order.
+    mu: Vec<f32>,
+    width: Vec<f32>,
+}
+
+impl GraspObjective {
+    fn seed_targets(
+        &self,
+        sample: &TrainSample,
+        targets: &ViewTargets,
+        seeds: &[Point3],
+        view_scores: &[Vec<f32>],
+        rng: &mut ChaCha8Rng,
+    ) -> anyhow::Result<SeedTargets> {
+        let cfg = self.net.config();
+        let (v_n, a_n, d_n) = (cfg.num_views, cfg.num_angles, cfg.num_depths);
+        let aug = &sample.augmentation;
+        let original: Vec<Point3> = seeds.iter().map(|p| aug.to_original(p)).collect();
+        let assigned = targets.assign_seeds(&original);
+        let view_map = aug.view_map(&self.views);
+        let angle_map = aug.angle_map(a_n);
+        let m = seeds.len();
+        let mut out = SeedTargets {
+            view: vec![0.0; m * v_n],
+            rotations: Vec::with_capacity(m),
+            mu: vec![0.0; m * a_n * d_n],
+            width: vec![0.0; m * a_n * d_n],
+        };
+        for (i, label) in assigned.iter().enumerate() {
+            let label = label.context("the scene has no label points")?;
+            let graspness = targets.view_graspness(&label);
+            for (j, &k) in view_map.iter().enumerate() {
+                out.view[i * v_n + j] = graspness[k];
+            }
+            let chosen = sample_view(&view_scores[i], rng);
+            let slice = targets.grasp_slice(&label, view_map[chosen]);
+            out.rotations.push(aug.rotation(&slice.crop_rotation));
+            for (a, &a_label) in angle_map.iter().enumerate() {
+                for d in 0..d_n {
+                    let row = i * a_n * d_n + a * d_n + d;
+                    out.mu[row] = slice.mu[a_label * d_n + d];
+                    out.width[row] = slice.width[a_label * d_n + d];
+                }
+            }
+        }
+        Ok(out)
+    }
+
+    /// At most `max_queries` voxels of the local region, drawn without
+    /// replacement, and their exact occupancy (1/0).
+    fn sample_queries(
+        &self,
+        sample: &TrainSample,
+        targets: &ViewTargets,
+        seeds: &[Point3],
+        rotations: &[Matrix3],
+        rng: &mut ChaCha8Rng,
+    ) -> (QueryVoxels, Vec<f32>) {
+        let region = self.net.local_region(seeds, rotations);
+        let mut centres = region.centres;
+        if centres.len() > self.max_queries {
+            let picked = rand::seq::index::sample(rng, centres.len(), self.max_queries);
+            centres = picked.iter().map(|i| centres[i]).collect();
+        }
+        let queries = QueryVoxels::from_centres(&centres, self.net.config().query_voxel_size);
+        let occupied =
+            queries.centres.iter().map(|c| f32::from(targets.occupied(&sample.augmentation.to_original(c)))).collect();
+        (queries, occupied)
+    }
+}
+
+impl Objective for GraspObjective {
+    type Sample = TrainSample;
+
+    fn vars(&self) -> BTreeMap<String, Var> {
+        self.net.vars().clone()
+    }
+
+    fn loss(&mut self, sample: &TrainSample, rng: &mut ChaCha8Rng) -> anyhow::Result<LossParts> {
+        let cpu = Device::Cpu;
+        let n = sample.points.len();
+        let clouds = [sample.points.as_slice()];
+        let s1 = self.net.forward_stage1(&clouds, sample.model_seed, Mode::Train)?;
+
+        let labels = Tensor::from_slice(&sample.objectness, n, &cpu)?;
+        let objectness = cross_entropy(&s1.objectness, &labels)?;
+        let on_object: Vec<f32> = sample.objectness.iter().map(|&o| o as f32).collect();
+        let on_object = Tensor::from_vec(on_object, n, &cpu)?;
+        let graspness_target = Tensor::from_slice(&sample.graspness, n, &cpu)?;
+        let graspness = masked_mean(&smooth_l1(&s1.graspness, &graspness_target, 1.0)?, &on_object)?;
+
+        let targets = ViewTargets::new(&sample.scene.scene, &sample.scene.labels, &sample.table_from_camera);
+        let seeds = &s1.grasp_points[0];
+        let m = seeds.len();
+        let scores = s1.view_scores.to_dtype(DType::F32)?.to_vec2::<f32>()?;
+        let st = self.seed_targets(sample, &targets, seeds, &scores, rng)?;
+        let cfg = self.net.config().clone();
+        let view_target = Tensor::from_vec(st.view, (m, cfg.num_views), &cpu)?;
+        let view = smooth_l1(&s1.view_scores, &view_target, 1.0)?.mean_all()?;
+
+        let (queries, occupied) = match cfg.variant {
+            Variant::Full => {
+                let (q, o) = self.sample_queries(sample, &targets, seeds, &st.rotations, rng);
+                (vec![q], o)
+            }
+            Variant::NoOccupancy => (Vec::new(), Vec::new()),
+        };
+        let s2 = self.net.forward_stage2(&clouds, &s1, &st.rotations, &queries, Some(&st.rotations))?;
+        let occupancy = match &s2.occupancy_logits {
+            Some(logits) => {
+                let target = Tensor::from_vec(occupied, logits.dims1()?, &cpu)?;
+                Some(bce_with_logits(logits, &target)?.mean_all()?)
+            }
+            None => None,
+        };
+        let view_refined = match &s2.refined_view_scores {
+            Some(refined) => Some(smooth_l1(refined, &view_target, 1.0)?.mean_all()?),
+            None => None,
+        };
+        let gt = grasp_targets(&st.mu, &st.width, MAX_WIDTH);
+        let shape = (m, cfg.num_angles, cfg.num_depths);
+        let score_target = Tensor::from_vec(gt.score, shape, &cpu)?;
+        let width_target = Tensor::from_vec(gt.width, shape, &cpu)?;
+        let width_mask = Tensor::from_vec(gt.width_mask, shape, &cpu)?;
+        let score = smooth_l1(&s2.grasp_scores, &score_target, 1.0)?.mean_all()?;
+        let width = masked_mean(&smooth_l1(&s2.grasp_widths, &width_target, 1.0)?, &width_mask)?;
+        Ok(LossParts { occupancy, objectness, graspness, view, view_refined, score, width })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::SeedableRng;
+
+    #[test]
+    fn view_sampling_follows_the_normalised_scores() {
+        let mut rng = ChaCha8Rng::seed_from_u64(2);
+        // Normalised weights 0, 1/3, 1 → picks 1 and 2 in ratio 1:3, never 0.
+        let scores = [1.0f32, 2.0, 4.0];
+        let mut counts = [0usize; 3];
+        for _ in 0..4000 {
+            counts[sample_view(&scores, &mut rng)] += 1;
+        }
+        assert_eq!(counts[0], 0);
+        let ratio = counts[2] as f64 / counts[1] as f64;
+        assert!((2.6..3.4).contains(&ratio), "{counts:?}");
+        assert_eq!(sample_view(&[0.5, 0.5], &mut rng), 0, "flat scores fall back to the argmax");
+    }
+}
