@@ -180,10 +180,10 @@ mod tests {
     #[test]
     fn view_map_is_the_identity_without_augmentation_and_tracks_the_rotation() {
         let views = template_views();
-        let identity = Augmentation::identity().view_map(&views);
+        let identity = Augmentation::identity().view_map(views);
         assert!(identity.iter().enumerate().all(|(j, &k)| j == k));
         let aug = Augmentation::new(true, -0.3);
-        let map = aug.view_map(&views);
+        let map = aug.view_map(views);
         for (j, &k) in map.iter().enumerate() {
             // The chosen original view is within the template spacing (~12°).
             let angle = (aug.matrix * views[k])

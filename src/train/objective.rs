@@ -59,7 +59,7 @@ pub fn sample_view(scores: &[f32], rng: &mut impl Rng) -> usize {
     let weights: Vec<f32> = scores.iter().map(|&s| (s - lo) / (hi - lo + 1e-8)).collect();
     let total: f32 = weights.iter().sum();
     if !(total > 0.0) {
-        return scores.iter().enumerate().max_by(|a, b| a.1.total_cmp(b.1)).map_or(0, |(i, _)| i);
+        return scores.iter().enumerate().max_by(|a, b| a.1.total_cmp(b.1).then(b.0.cmp(&a.0))).map_or(0, |(i, _)| i);
     }
     let mut pick = rng.random_range(0.0..total);
     for (i, w) in weights.iter().enumerate() {
@@ -210,7 +210,99 @@ impl Objective for GraspObjective {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::geometry::Isometry3;
+    use crate::model::Config;
+    use crate::synth::dataset::{LoadedScene, SceneMeta};
+    use crate::synth::interim::{GRASPS_PER_POINT, ObjectLabels};
+    use crate::synth::render::look_at;
+    use crate::synth::scene::Scene;
+    use crate::synth::targets::{ObjectSceneLabels, SceneLabels};
+    use crate::train::adam::{Adam, AdamParams};
+    use crate::train::augment::Augmentation;
+    use crate::train::loss::LossWeights;
+    use parry3d::shape::SharedShape;
     use rand::SeedableRng;
+    use std::sync::Arc;
+
+    /// A 4 cm cube on the table under a camera 0.5 m above, seen from the
+    /// top: table and cube-top points, seeded labels on the cube's top face.
+    fn cube_sample(augmentation: Augmentation) -> TrainSample {
+        let pose = Isometry3::translation(0.0, 0.0, 0.02);
+        let scene = Scene::from_poses(vec![(0, SharedShape::cuboid(0.02, 0.02, 0.02), pose)]);
+        let mut rng = ChaCha8Rng::seed_from_u64(4);
+        let label_points: Vec<Point3> =
+            (0..9).map(|i| Point3::new(-0.015 + 0.015 * (i % 3) as f32, -0.015 + 0.015 * (i / 3) as f32, 0.02)).collect();
+        let n = label_points.len() * GRASPS_PER_POINT;
+        let mu: Vec<u8> = (0..n).map(|_| if rng.random_bool(0.3) { rng.random_range(1..=10) } else { 0 }).collect();
+        let width = (0..n).map(|_| rng.random_range(0.02..0.06)).collect();
+        let labels = Arc::new(ObjectLabels { points: label_points, mu, width, self_collision: vec![false; n] });
+        let labels = SceneLabels { objects: vec![ObjectSceneLabels { labels, collision: vec![0u8; n / 8] }] };
+        let table_from_camera = look_at(&Point3::new(0.05, 0.0, 0.5), &Point3::origin());
+        let camera_from_table = table_from_camera.inverse();
+        let (mut points, mut objectness, mut graspness) = (Vec::new(), Vec::new(), Vec::new());
+        for i in 0..20 {
+            for j in 0..20 {
+                let (x, y) = (-0.1 + 0.01 * i as f32, -0.1 + 0.01 * j as f32);
+                let on_cube = x.abs() < 0.02 && y.abs() < 0.02;
+                let p = Point3::new(x, y, if on_cube { 0.04 } else { 0.0 });
+                points.push(augmentation.apply(&(camera_from_table * p)));
+                objectness.push(u32::from(on_cube));
+                graspness.push(if on_cube { 0.8 } else { 0.0 });
+            }
+        }
+        let meta = SceneMeta { index: 0, objects: Vec::new(), cameras: Vec::new() };
+        TrainSample {
+            scene: LoadedScene { meta, scene, labels },
+            table_from_camera,
+            points,
+            objectness,
+            graspness,
+            augmentation,
+            model_seed: 1,
+        }
+    }
+
+    fn total(objective: &mut GraspObjective, sample: &TrainSample, rng: &mut ChaCha8Rng) -> (f32, LossParts) {
+        let parts = objective.loss(sample, rng).unwrap();
+        let total = parts.total(&LossWeights::default()).unwrap();
+        (total.to_scalar::<f32>().unwrap(), parts)
+    }
+
+    #[test]
+    fn every_term_is_finite_for_both_variants_with_and_without_a_mirror() {
+        for variant in [Variant::Full, Variant::NoOccupancy] {
+            let net = GraspNet::new(Config::tiny().with_variant(variant), 3).unwrap();
+            let mut objective = GraspObjective::new(net, 500);
+            for augmentation in [Augmentation::identity(), Augmentation::new(true, 0.3)] {
+                let sample = cube_sample(augmentation);
+                let mut rng = ChaCha8Rng::seed_from_u64(5);
+                let (total, parts) = total(&mut objective, &sample, &mut rng);
+                assert!(total.is_finite() && total > 0.0, "{variant}: total {total}");
+                assert_eq!(parts.occupancy.is_some(), variant == Variant::Full);
+                assert_eq!(parts.view_refined.is_some(), variant == Variant::Full);
+                let values = parts.values(&Tensor::new(total, &Device::Cpu).unwrap()).unwrap();
+                assert!(values.to_array().iter().all(|v| v.is_finite()), "{variant}: {values:?}");
+            }
+        }
+    }
+
+    #[test]
+    fn a_few_adam_steps_on_one_view_reduce_the_loss() {
+        let net = GraspNet::new(Config::tiny(), 3).unwrap();
+        let mut objective = GraspObjective::new(net, 500);
+        let mut adam = Adam::new(&objective.vars(), AdamParams { lr: 3e-3, ..AdamParams::default() }).unwrap();
+        let sample = cube_sample(Augmentation::identity());
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        let (first, _) = total(&mut objective, &sample, &mut rng);
+        for _ in 0..12 {
+            let parts = objective.loss(&sample, &mut rng).unwrap();
+            let loss = parts.total(&LossWeights::default()).unwrap();
+            let updated = adam.step(&loss.backward().unwrap()).unwrap();
+            assert!(updated > 10, "only {updated} parameters got a gradient");
+        }
+        let (last, _) = total(&mut objective, &sample, &mut rng);
+        assert!(last < 0.8 * first, "loss {first} -> {last}");
+    }
 
     #[test]
     fn view_sampling_follows_the_normalised_scores() {

@@ -17,7 +17,7 @@ use candle_core::DType;
 use super::adam::AdamParams;
 use super::data::{SplitData, TrainSet};
 use super::loss::LossWeights;
-use super::objective::{GraspObjective, PAPER_QUERY_SAMPLE};
+use super::objective::GraspObjective;
 use super::trainer::{Figures, LoopSettings, Summary, train};
 use crate::cli::train::Options;
 use crate::eval::planners::{GraspSource, ViewInput};
@@ -115,7 +115,7 @@ fn record_stretch(dir: &Path, identity: &serde_json::Value, summary: &Summary, t
         "rayon_threads": threads,
         "skipped_non_finite": summary.skipped_non_finite,
         "recent_losses": summary.recent,
-        "validation": summary.last_validation.as_ref().map(|f| f.iter().cloned().collect::<serde_json::Map<_, _>>()),
+        "validation": summary.last_validation.as_ref().map(|f| f.iter().map(|(k, v)| (k.clone(), serde_json::Value::from(*v))).collect::<serde_json::Map<_, _>>()),
     });
     record["stretches"].as_array_mut().context("run.json: `stretches` is not a list")?.push(stretch);
     record["total_steps"] = summary.last_step.into();
