@@ -506,7 +506,7 @@ pub fn load_scene(
     Ok(LoadedScene {
         meta,
         scene,
-        labels: SceneLabels { objects: labels },
+        labels: SceneLabels::new(labels),
     })
 }
 

@@ -146,6 +146,17 @@ impl Scene {
         if spec.min_objects == 0 || spec.min_objects > spec.max_objects || spec.max_objects > 250 {
             return Err(SceneError::BadCount(spec.min_objects, spec.max_objects));
         }
+        // A scene whose objects mostly rolled off is drawn again (same stream).
+        for _ in 0..4 {
+            let scene = Self::draw(candidates, spec, rng);
+            if scene.objects.len() >= spec.min_objects.div_ceil(2) {
+                return Ok(scene);
+            }
+        }
+        Ok(Self::draw(candidates, spec, rng))
+    }
+
+    fn draw(candidates: &[SharedShape], spec: SceneSpec, rng: &mut impl Rng) -> Self {
         let count = rng.random_range(spec.min_objects..=spec.max_objects);
         let mut picks: Vec<usize> = (0..candidates.len()).collect();
         // Without replacement while candidates last, then with replacement.
@@ -171,7 +182,7 @@ impl Scene {
                 objects.push(SceneObject::new(id, library_index, shape, pose));
             }
         }
-        Ok(Self { objects })
+        Self { objects }
     }
 
     /// Builds a scene from known poses (ids assigned in order).

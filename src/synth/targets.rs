@@ -19,6 +19,7 @@
 //! μ codes: label files store μ as `u8` k meaning μ = k/10 (0 = none). The
 //! scene collision mask sets colliding grasps to 0, as GSNet does.
 
+use crate::geometry::neighbors::PointGrid;
 use crate::geometry::{Isometry3, Matrix3, Point3};
 use crate::grasp::views::{
     NUM_ANGLES, NUM_DEPTHS, NUM_VIEWS, angle_bin, depth_bin, rotation_from_approach, template_views,
@@ -41,6 +42,8 @@ pub const GRASPS_PER_VIEW: usize = NUM_ANGLES * NUM_DEPTHS;
 pub struct SceneLabels {
     /// Per scene object (same order as `Scene::objects`).
     pub objects: Vec<ObjectSceneLabels>,
+    /// Raw point graspness g_k of every label point (spec §3.4), per object.
+    graspness: Vec<Vec<f32>>,
 }
 
 /// One object's labels inside a scene.
@@ -71,6 +74,33 @@ impl ObjectSceneLabels {
 }
 
 impl SceneLabels {
+    /// Joins objects' labels and collision masks; precomputes point graspness.
+    pub fn new(objects: Vec<ObjectSceneLabels>) -> Self {
+        let graspness = objects
+            .par_iter()
+            .map(|o| {
+                (0..o.num_points())
+                    .map(|p| {
+                        let base = p * GRASPS_PER_POINT;
+                        let good = (base..base + GRASPS_PER_POINT)
+                            .filter(|&g| {
+                                let mu = o.mu(g);
+                                mu > 0 && mu <= POINT_GRASPNESS_MU
+                            })
+                            .count();
+                        good as f32 / GRASPS_PER_POINT as f32
+                    })
+                    .collect()
+            })
+            .collect();
+        Self { objects, graspness }
+    }
+
+    /// Raw point graspness of label point `point` of scene object `object`.
+    pub fn label_graspness(&self, object: usize, point: usize) -> f32 {
+        self.graspness[object][point]
+    }
+
     /// Computes the scene collision masks: every label-positive grasp of every
     /// object, gripper model (b) against the other objects and the table.
     /// `labels[k]` are the labels of `scene.objects[k]`.
@@ -119,7 +149,7 @@ impl SceneLabels {
                 ObjectSceneLabels { labels, collision }
             })
             .collect();
-        Self { objects }
+        Self::new(objects)
     }
 }
 
@@ -156,6 +186,10 @@ pub struct ViewTargets<'a> {
     view_map: Vec<Vec<u16>>,
     /// Per object: camera-frame rotation of the object.
     camera_from_object: Vec<Isometry3>,
+    /// All objects' camera-frame label points, for nearest-point queries.
+    grid: PointGrid,
+    /// (object, point) of each grid point.
+    owners: Vec<(u32, u32)>,
 }
 
 impl<'a> ViewTargets<'a> {
@@ -163,7 +197,7 @@ impl<'a> ViewTargets<'a> {
     pub fn new(scene: &'a Scene, labels: &'a SceneLabels, table_from_camera: &Isometry3) -> Self {
         let views = template_views();
         let camera_from_table = table_from_camera.inverse();
-        let mut points = Vec::new();
+        let mut points: Vec<Vec<Point3>> = Vec::new();
         let mut view_map = Vec::new();
         let mut camera_from_object = Vec::new();
         for (object, object_labels) in scene.objects.iter().zip(&labels.objects) {
@@ -194,6 +228,14 @@ impl<'a> ViewTargets<'a> {
             );
             camera_from_object.push(pose);
         }
+        let owners: Vec<(u32, u32)> = points
+            .iter()
+            .enumerate()
+            .flat_map(|(o, ps): (usize, &Vec<Point3>)| {
+                (0..ps.len()).map(move |p| (o as u32, p as u32))
+            })
+            .collect();
+        let grid = PointGrid::new(points.iter().flatten().copied().collect(), 0.01);
         Self {
             scene,
             labels,
@@ -201,29 +243,9 @@ impl<'a> ViewTargets<'a> {
             points,
             view_map,
             camera_from_object,
+            grid,
+            owners,
         }
-    }
-
-    /// Raw point graspness g_k of every label point (object-major), spec §3.4.
-    fn label_graspness(&self) -> Vec<Vec<f32>> {
-        self.labels
-            .objects
-            .iter()
-            .map(|o| {
-                (0..o.num_points())
-                    .map(|p| {
-                        let base = p * GRASPS_PER_POINT;
-                        let good = (0..GRASPS_PER_POINT)
-                            .filter(|&g| {
-                                let mu = o.mu(base + g);
-                                mu > 0 && mu <= POINT_GRASPNESS_MU
-                            })
-                            .count();
-                        good as f32 / GRASPS_PER_POINT as f32
-                    })
-                    .collect()
-            })
-            .collect()
     }
 
     /// Nearest label point of each camera-frame point (no cut-off).
@@ -231,22 +253,12 @@ impl<'a> ViewTargets<'a> {
         seeds
             .par_iter()
             .map(|s| {
-                let mut best: Option<SeedLabel> = None;
-                for (object, points) in self.points.iter().enumerate() {
-                    for (point, p) in points.iter().enumerate() {
-                        let d = (p - s).norm_squared();
-                        if best.is_none_or(|b| d < b.distance) {
-                            best = Some(SeedLabel {
-                                object,
-                                point,
-                                distance: d,
-                            });
-                        }
-                    }
-                }
-                best.map(|b| SeedLabel {
-                    distance: b.distance.sqrt(),
-                    ..b
+                let (k, distance) = self.grid.nearest(s)?;
+                let (object, point) = self.owners[k as usize];
+                Some(SeedLabel {
+                    object: object as usize,
+                    point: point as usize,
+                    distance,
                 })
             })
             .collect()
@@ -256,11 +268,10 @@ impl<'a> ViewTargets<'a> {
     /// nearest label point, min-max normalised over these points (all zero
     /// when the range is zero or there are no labels).
     pub fn point_graspness(&self, points: &[Point3]) -> Vec<f32> {
-        let g = self.label_graspness();
         let raw: Vec<f32> = self
             .assign_seeds(points)
             .iter()
-            .map(|s| s.map_or(0.0, |s| g[s.object][s.point]))
+            .map(|s| s.map_or(0.0, |s| self.labels.label_graspness(s.object, s.point)))
             .collect();
         let lo = raw.iter().copied().fold(f32::INFINITY, f32::min);
         let hi = raw.iter().copied().fold(f32::NEG_INFINITY, f32::max);
@@ -367,9 +378,7 @@ mod tests {
         let collision = vec![0u8; n / 8];
         (
             scene,
-            SceneLabels {
-                objects: vec![ObjectSceneLabels { labels, collision }],
-            },
+            SceneLabels::new(vec![ObjectSceneLabels { labels, collision }]),
         )
     }
 
