@@ -36,18 +36,6 @@ pub fn select_ranked(scores: &[f32], objects: &[u16]) -> Vec<usize> {
     kept.into_iter().filter(|&i| scores[i] >= s50).collect()
 }
 
-/// Quality of a grasp from its antipodal contact angle (radians): the
-/// smallest μ of [`FRICTION_STEPS`] whose friction cone holds the angle, or
-/// [`FAILED`]. Equivalent to GraspNet's descending walk from 1.2, because the
-/// test is monotone in μ.
-pub fn quality_from_angle(angle: f32) -> f32 {
-    FRICTION_STEPS
-        .iter()
-        .copied()
-        .find(|mu| angle <= mu.atan())
-        .unwrap_or(FAILED)
-}
-
 /// Precision@k for k = 1..=50 at each μ of [`FRICTION_STEPS`], for one view.
 /// `qualities` are the ranked grasps' qualities, best score first.
 pub fn view_precision(qualities: &[f32]) -> [[f32; FRICTION_STEPS.len()]; TOP_K] {
@@ -130,14 +118,6 @@ impl ApAccumulator {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn quality_follows_the_friction_cones() {
-        assert_eq!(quality_from_angle(0.0), 0.2);
-        assert_eq!(quality_from_angle(0.2f32.atan() + 1e-3), 0.4);
-        assert_eq!(quality_from_angle(1.0f32.atan()), 1.0);
-        assert_eq!(quality_from_angle(1.2f32.atan() + 1e-3), FAILED);
-    }
 
     #[test]
     fn at_most_ten_per_object_then_top_fifty_with_ties() {

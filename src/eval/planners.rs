@@ -9,7 +9,7 @@ use crate::grasp::views::{
 use crate::grasp::{GRASP_HEIGHT, Grasp, MAX_WIDTH};
 use crate::model::output::Inference;
 use crate::synth::collide::SceneCollider;
-use crate::synth::interim::GRASPS_PER_POINT;
+use crate::synth::labels::GRASPS_PER_POINT;
 use crate::synth::objects::ObjectModel;
 use crate::synth::render::LabelledCloud;
 use crate::synth::scene::{Scene, random_rotation};

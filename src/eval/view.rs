@@ -10,14 +10,12 @@
 //!    friction cone holds both contact normals (−1 if none);
 //! 6. precision@k (denominator k) for k = 1..50 and each μ.
 
-use crate::eval::ap::{
-    FAILED, FRICTION_STEPS, TOP_K, quality_from_angle, select_ranked, view_precision,
-};
+use crate::eval::ap::{FAILED, FRICTION_STEPS, TOP_K, select_ranked, view_precision};
 use crate::geometry::{Isometry3, Point3};
 use crate::grasp::nms::{NmsConfig, grasp_nms};
 use crate::grasp::{Grasp, MAX_WIDTH};
 use crate::synth::collide::{GripperPose, SceneCollider};
-use crate::synth::interim::{antipodal_angle, close_jaws};
+use crate::synth::contact::{close_jaws, eval_quality};
 use crate::synth::objects::ObjectModel;
 use crate::synth::scene::Scene;
 
@@ -76,9 +74,7 @@ impl ViewJudge<'_> {
         let Some(model) = self.models.get(object.library_index) else {
             return FAILED;
         };
-        close_jaws(model, &centre, &axis, gripper.width)
-            .and_then(|contacts| antipodal_angle(&contacts))
-            .map_or(FAILED, quality_from_angle)
+        eval_quality(close_jaws(model.exact(), &centre, &axis, gripper.width).as_ref())
     }
 
     /// Scores a view's grasps (camera frame, any order).

@@ -34,7 +34,7 @@
 
 use crate::geometry::{Isometry3, Point3};
 use crate::synth::collide::SceneCollider;
-use crate::synth::interim::ObjectLabels;
+use crate::synth::labels::{GRASPS_PER_POINT, ObjectLabels};
 use crate::synth::noise::NoiseModel;
 use crate::synth::objects::ObjectModel;
 use crate::synth::render::{
@@ -489,7 +489,7 @@ pub fn load_scene(
         let collision = take(&tensors, &format!("collision/{}", o.id), &path, DType::U8)?
             .flatten_all()?
             .to_vec1::<u8>()?;
-        let expected = object_labels.points.len() * crate::synth::interim::GRASPS_PER_POINT / 8;
+        let expected = object_labels.points.len() * GRASPS_PER_POINT / 8;
         if collision.len() != expected {
             bail!(
                 "{}: collision/{} has {} bytes, labels need {expected} (stale label cache?)",
@@ -588,7 +588,6 @@ pub fn generate_all(
 pub(crate) mod tests {
     use super::*;
     use crate::synth::collide::EMPTY_SAMPLE_SPACING;
-    use crate::synth::interim::GRASPS_PER_POINT;
     use crate::synth::objects::{Family, ObjectSpec, Split};
 
     /// A library box and sphere with synthetic labels (a few points, patterned μ).
@@ -634,6 +633,7 @@ pub(crate) mod tests {
             Ok(Arc::new(ObjectLabels {
                 points,
                 mu: (0..n).map(|g| ((g * 7 + index) % 11) as u8).collect(),
+                normals: vec![crate::geometry::Vector3::z(); 3],
                 width: vec![0.06; n],
                 self_collision: (0..n).map(|g| g % 13 == 0).collect(),
             }))

@@ -6,15 +6,12 @@ use crate::geometry::Point3;
 use crate::grasp::nms::{NmsConfig, grasp_nms};
 use crate::synth::collide::{EMPTY_SAMPLE_SPACING, SceneCollider};
 use crate::synth::dataset::{Manifest, ObjectSource, generate_scene};
-use crate::synth::interim::{ObjectLabels, compute_labels};
+use crate::synth::labels::{LabelConfig, ObjectLabels, load_or_compute};
 use crate::synth::objects::{ObjectModel, Split, library};
 use anyhow::Context;
 use rayon::prelude::*;
 use std::path::Path;
 use std::sync::Arc;
-
-/// Label points per object of the stand-in labeller.
-const LABEL_POINTS: usize = 64;
 
 /// `--split` on the command line.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
@@ -72,9 +69,14 @@ impl LibrarySource {
             .map(|m| m.surface_points(EMPTY_SAMPLE_SPACING))
             .collect();
         std::fs::create_dir_all(cache).with_context(|| format!("creating {}", cache.display()))?;
+        let config = LabelConfig::default();
         let labels = models
             .par_iter()
-            .map(|m| cached_labels(m, cache).map(Arc::new))
+            .map(|m| {
+                load_or_compute(m, &config, cache)
+                    .map(Arc::new)
+                    .with_context(|| format!("labels of {}", m.name))
+            })
             .collect::<anyhow::Result<Vec<_>>>()?;
         Ok(Self {
             models,
@@ -82,66 +84,6 @@ impl LibrarySource {
             labels,
         })
     }
-}
-
-fn cached_labels(model: &ObjectModel, cache: &Path) -> anyhow::Result<ObjectLabels> {
-    use candle_core::{Device, Tensor};
-    let key = format!("{:?}", model.spec);
-    let hash = key.bytes().fold(0xcbf2_9ce4_8422_2325u64, |h, b| {
-        (h ^ b as u64).wrapping_mul(0x100_0000_01b3)
-    });
-    let path = cache.join(format!(
-        "interim-labels-{}-{hash:016x}.safetensors",
-        model.name
-    ));
-    if path.is_file() {
-        let t = candle_core::safetensors::load(&path, &Device::Cpu)
-            .with_context(|| format!("reading {}", path.display()))?;
-        let get = |n: &str| {
-            t.get(n)
-                .with_context(|| format!("{}: missing {n}", path.display()))
-        };
-        let xyz = get("points")?.flatten_all()?.to_vec1::<f32>()?;
-        return Ok(ObjectLabels {
-            points: xyz
-                .chunks_exact(3)
-                .map(|c| Point3::new(c[0], c[1], c[2]))
-                .collect(),
-            mu: get("mu")?.flatten_all()?.to_vec1::<u8>()?,
-            width: get("width")?.flatten_all()?.to_vec1::<f32>()?,
-            self_collision: get("self_collision")?
-                .flatten_all()?
-                .to_vec1::<u8>()?
-                .into_iter()
-                .map(|b| b != 0)
-                .collect(),
-        });
-    }
-    let labels = compute_labels(model, LABEL_POINTS);
-    let cpu = Device::Cpu;
-    let mut t = std::collections::HashMap::new();
-    let xyz: Vec<f32> = labels.points.iter().flat_map(|p| [p.x, p.y, p.z]).collect();
-    t.insert(
-        "points".to_string(),
-        Tensor::from_vec(xyz, (labels.points.len(), 3), &cpu)?,
-    );
-    t.insert(
-        "mu".to_string(),
-        Tensor::from_vec(labels.mu.clone(), labels.mu.len(), &cpu)?,
-    );
-    t.insert(
-        "width".to_string(),
-        Tensor::from_vec(labels.width.clone(), labels.width.len(), &cpu)?,
-    );
-    let sc: Vec<u8> = labels.self_collision.iter().map(|&b| b as u8).collect();
-    t.insert(
-        "self_collision".to_string(),
-        Tensor::from_vec(sc, labels.self_collision.len(), &cpu)?,
-    );
-    let tmp = path.with_extension("tmp");
-    candle_core::safetensors::save(&t, &tmp)?;
-    std::fs::rename(&tmp, &path)?;
-    Ok(labels)
 }
 
 impl ObjectSource for LibrarySource {

@@ -5,7 +5,6 @@
 pub mod collide;
 pub mod contact;
 pub mod dataset;
-pub mod interim;
 pub mod labels;
 pub mod library;
 pub mod noise;

@@ -19,13 +19,12 @@
 //! μ codes: label files store μ as `u8` k meaning μ = k/10 (0 = none). The
 //! scene collision mask sets colliding grasps to 0, as GSNet does.
 
-use crate::geometry::neighbors::PointGrid;
 use crate::geometry::{Isometry3, Matrix3, Point3};
 use crate::grasp::views::{
     NUM_ANGLES, NUM_DEPTHS, NUM_VIEWS, angle_bin, depth_bin, rotation_from_approach, template_views,
 };
 use crate::synth::collide::{GripperPose, SceneCollider};
-use crate::synth::interim::{GRASPS_PER_POINT, ObjectLabels};
+use crate::synth::labels::{GRASPS_PER_POINT, ObjectLabels};
 use crate::synth::scene::Scene;
 use rayon::prelude::*;
 use std::sync::Arc;
@@ -186,10 +185,8 @@ pub struct ViewTargets<'a> {
     view_map: Vec<Vec<u16>>,
     /// Per object: camera-frame rotation of the object.
     camera_from_object: Vec<Isometry3>,
-    /// All objects' camera-frame label points, for nearest-point queries.
-    grid: PointGrid,
-    /// (object, point) of each grid point.
-    owners: Vec<(u32, u32)>,
+    /// Per object: bounding sphere (centre, radius) of its label points.
+    spheres: Vec<(Point3, f32)>,
 }
 
 impl<'a> ViewTargets<'a> {
@@ -228,14 +225,16 @@ impl<'a> ViewTargets<'a> {
             );
             camera_from_object.push(pose);
         }
-        let owners: Vec<(u32, u32)> = points
+        let spheres = points
             .iter()
-            .enumerate()
-            .flat_map(|(o, ps): (usize, &Vec<Point3>)| {
-                (0..ps.len()).map(move |p| (o as u32, p as u32))
+            .map(|ps| {
+                let n = ps.len().max(1) as f32;
+                let sum = ps.iter().fold(Point3::origin().coords, |a, p| a + p.coords);
+                let c = Point3::from(sum / n);
+                let r = ps.iter().map(|p| (p - c).norm()).fold(0.0f32, f32::max);
+                (c, r)
             })
             .collect();
-        let grid = PointGrid::new(points.iter().flatten().copied().collect(), 0.01);
         Self {
             scene,
             labels,
@@ -243,22 +242,46 @@ impl<'a> ViewTargets<'a> {
             points,
             view_map,
             camera_from_object,
-            grid,
-            owners,
+            spheres,
         }
     }
 
     /// Nearest label point of each camera-frame point (no cut-off).
+    ///
+    /// Objects are visited in order of the lower bound `|q − c| − r` of their
+    /// label points' bounding sphere and skipped once that bound exceeds the
+    /// best distance, so far-away table points cost one pass over a few
+    /// objects rather than a search through empty space.
     pub fn assign_seeds(&self, seeds: &[Point3]) -> Vec<Option<SeedLabel>> {
         seeds
             .par_iter()
             .map(|s| {
-                let (k, distance) = self.grid.nearest(s)?;
-                let (object, point) = self.owners[k as usize];
-                Some(SeedLabel {
-                    object: object as usize,
-                    point: point as usize,
-                    distance,
+                let mut order: Vec<(f32, usize)> = self
+                    .spheres
+                    .iter()
+                    .enumerate()
+                    .map(|(o, (c, r))| (((s - c).norm() - r).max(0.0), o))
+                    .collect();
+                order.sort_by(|a, b| a.0.total_cmp(&b.0));
+                let mut best: Option<SeedLabel> = None;
+                for (bound, object) in order {
+                    if best.is_some_and(|b| bound * bound > b.distance) {
+                        break;
+                    }
+                    for (point, p) in self.points[object].iter().enumerate() {
+                        let d = (p - s).norm_squared();
+                        if best.is_none_or(|b| d < b.distance) {
+                            best = Some(SeedLabel {
+                                object,
+                                point,
+                                distance: d,
+                            });
+                        }
+                    }
+                }
+                best.map(|b| SeedLabel {
+                    distance: b.distance.sqrt(),
+                    ..b
                 })
             })
             .collect()
@@ -354,7 +377,6 @@ impl<'a> ViewTargets<'a> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::synth::interim::GRASPS_PER_POINT;
     use crate::synth::render::look_at;
     use parry3d::shape::SharedShape;
 
@@ -371,6 +393,7 @@ mod tests {
         mu[7 * GRASPS_PER_VIEW..8 * GRASPS_PER_VIEW].fill(3);
         let labels = Arc::new(ObjectLabels {
             points: vec![Point3::new(0.0, 0.0, 0.02), Point3::new(0.02, 0.0, 0.0)],
+            normals: vec![crate::geometry::Vector3::z(), crate::geometry::Vector3::x()],
             mu,
             width: vec![0.05; n],
             self_collision: vec![false; n],
