@@ -1,0 +1,257 @@
+//! Parameters: a named store of candle `Var`s with seeded initialisation, and
+//! the small layers every block is made of (dense, batch norm, convolution +
+//! batch norm with the fold used at inference).
+//!
+//! Names follow the module path (`backbone.enc1.block.conv1.weight`), which is
+//! also the safetensors key. Initialisation draws from one ChaCha8 stream in
+//! construction order, so `GraspNet::new(config, seed)` is reproducible.
+
+use std::cell::RefCell;
+use std::collections::BTreeMap;
+use std::rc::Rc;
+use std::sync::Arc;
+
+use candle_core::{D, DType, Device, Result, Tensor, Var};
+use rand::SeedableRng;
+use rand_distr::{Distribution, Normal};
+
+use super::sparse::{KernelMap, sparse_conv};
+
+/// Training (batch statistics, raw weights, differentiable) or inference
+/// (running statistics folded into the weights).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Mode {
+    Train,
+    Infer,
+}
+
+/// The batch-norm momentum of the running statistics (PyTorch's default).
+const BN_MOMENTUM: f64 = 0.1;
+const BN_EPS: f64 = 1e-5;
+
+struct StoreInner {
+    vars: BTreeMap<String, Var>,
+    rng: rand_chacha::ChaCha8Rng,
+    dtype: DType,
+}
+
+/// Creates named parameters under a prefix; clones share one store.
+#[derive(Clone)]
+pub struct Builder {
+    inner: Rc<RefCell<StoreInner>>,
+    prefix: String,
+}
+
+impl Builder {
+    /// A fresh store whose initial values come from `seed`.
+    pub fn new(seed: u64, dtype: DType) -> Self {
+        let inner = StoreInner { vars: BTreeMap::new(), rng: rand_chacha::ChaCha8Rng::seed_from_u64(seed), dtype };
+        Self { inner: Rc::new(RefCell::new(inner)), prefix: String::new() }
+    }
+
+    /// A child builder for sub-module `name`.
+    pub fn pp(&self, name: impl std::fmt::Display) -> Self {
+        let prefix = if self.prefix.is_empty() { name.to_string() } else { format!("{}.{name}", self.prefix) };
+        Self { inner: self.inner.clone(), prefix }
+    }
+
+    fn insert(&self, name: &str, values: Vec<f64>, shape: &[usize]) -> Result<Tensor> {
+        let mut inner = self.inner.borrow_mut();
+        let t = Tensor::from_vec(values, shape, &Device::Cpu)?.to_dtype(inner.dtype)?;
+        let var = Var::from_tensor(&t)?;
+        let full = self.pp(name).prefix;
+        let out = var.as_tensor().clone();
+        if inner.vars.insert(full.clone(), var).is_some() {
+            candle_core::bail!("parameter `{full}` defined twice");
+        }
+        Ok(out)
+    }
+
+    /// He-normal weights, std = sqrt(2 / fan_in).
+    pub fn he(&self, name: &str, shape: &[usize], fan_in: usize) -> Result<Tensor> {
+        let std = (2.0 / fan_in.max(1) as f64).sqrt();
+        let n: usize = shape.iter().product();
+        let values = {
+            let mut inner = self.inner.borrow_mut();
+            let dist = Normal::new(0.0, std).map_err(|e| candle_core::Error::Msg(e.to_string()))?;
+            (0..n).map(|_| dist.sample(&mut inner.rng)).collect()
+        };
+        self.insert(name, values, shape)
+    }
+
+    /// A constant-filled parameter.
+    pub fn constant(&self, name: &str, shape: &[usize], value: f64) -> Result<Tensor> {
+        self.insert(name, vec![value; shape.iter().product()], shape)
+    }
+
+    /// The `Var` just created under `name` (for running statistics).
+    fn var(&self, name: &str) -> Var {
+        self.inner.borrow().vars[&self.pp(name).prefix].clone()
+    }
+
+    /// Every parameter created so far, by full name.
+    pub fn into_vars(self) -> BTreeMap<String, Var> {
+        self.inner.borrow().vars.clone()
+    }
+}
+
+/// `y = x·W + b` with `W` stored `(in, out)`.
+#[derive(Clone, Debug)]
+pub struct Dense {
+    pub weight: Tensor,
+    pub bias: Tensor,
+}
+
+impl Dense {
+    pub fn new(b: &Builder, cin: usize, cout: usize) -> Result<Self> {
+        Ok(Self { weight: b.he("weight", &[cin, cout], cin)?, bias: b.constant("bias", &[cout], 0.0)? })
+    }
+
+    pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        x.matmul(&self.weight)?.broadcast_add(&self.bias)
+    }
+
+    /// Input and output widths.
+    pub fn dims(&self) -> (usize, usize) {
+        let d = self.weight.dims();
+        (d[0], d[1])
+    }
+}
+
+/// A stack of dense layers with ReLU after every layer (`relu_last`) or
+/// every layer but the last.
+#[derive(Clone, Debug)]
+pub struct Mlp {
+    pub layers: Vec<Dense>,
+    relu_last: bool,
+}
+
+impl Mlp {
+    pub fn new(b: &Builder, cin: usize, widths: &[usize], relu_last: bool) -> Result<Self> {
+        let mut layers = Vec::with_capacity(widths.len());
+        let mut c = cin;
+        for (i, &w) in widths.iter().enumerate() {
+            layers.push(Dense::new(&b.pp(i), c, w)?);
+            c = w;
+        }
+        Ok(Self { layers, relu_last })
+    }
+
+    pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        let mut x = x.clone();
+        for (i, layer) in self.layers.iter().enumerate() {
+            x = layer.forward(&x)?;
+            if self.relu_last || i + 1 < self.layers.len() {
+                x = x.relu()?;
+            }
+        }
+        Ok(x)
+    }
+}
+
+/// Batch norm over rows of a `(n, C)` tensor.
+#[derive(Clone, Debug)]
+pub struct BatchNorm {
+    pub weight: Tensor,
+    pub bias: Tensor,
+    running_mean: Var,
+    running_var: Var,
+}
+
+impl BatchNorm {
+    pub fn new(b: &Builder, c: usize) -> Result<Self> {
+        let weight = b.constant("weight", &[c], 1.0)?;
+        let bias = b.constant("bias", &[c], 0.0)?;
+        b.constant("running_mean", &[c], 0.0)?;
+        b.constant("running_var", &[c], 1.0)?;
+        Ok(Self { weight, bias, running_mean: b.var("running_mean"), running_var: b.var("running_var") })
+    }
+
+    /// Training forward: normalise with the batch statistics and update the
+    /// running ones (the only state a forward changes, and only in training).
+    pub fn forward_train(&self, x: &Tensor) -> Result<Tensor> {
+        let n = x.dim(0)?;
+        let mean = x.mean_keepdim(0)?;
+        let centred = x.broadcast_sub(&mean)?;
+        let var = centred.sqr()?.mean_keepdim(0)?;
+        let y = centred.broadcast_div(&(var.clone() + BN_EPS)?.sqrt()?)?;
+        let unbiased = (var.detach() * (n as f64 / (n.max(2) - 1) as f64))?.squeeze(0)?;
+        let rm = ((self.running_mean.as_tensor() * (1.0 - BN_MOMENTUM))? + (mean.detach().squeeze(0)? * BN_MOMENTUM)?)?;
+        let rv = ((self.running_var.as_tensor() * (1.0 - BN_MOMENTUM))? + (unbiased * BN_MOMENTUM)?)?;
+        self.running_mean.set(&rm)?;
+        self.running_var.set(&rv)?;
+        y.broadcast_mul(&self.weight)?.broadcast_add(&self.bias)
+    }
+
+    /// Per-channel (scale, shift) so that `bn(x) = x·scale + shift` with the
+    /// running statistics.
+    pub fn affine(&self) -> Result<(Tensor, Tensor)> {
+        let scale = self.weight.broadcast_div(&(self.running_var.as_tensor() + BN_EPS)?.sqrt()?)?;
+        let shift = (&self.bias - self.running_mean.as_tensor().mul(&scale)?)?;
+        Ok((scale.detach(), shift.detach()))
+    }
+}
+
+/// A sparse convolution (`K` offsets; `K = 1` is a per-voxel linear map) with
+/// batch norm, and its fold `(W·scale, shift)` for inference.
+#[derive(Clone, Debug)]
+pub struct ConvBn {
+    pub weight: Tensor,
+    pub bn: BatchNorm,
+    folded: (Tensor, Tensor),
+}
+
+impl ConvBn {
+    pub fn new(b: &Builder, k: usize, cin: usize, cout: usize) -> Result<Self> {
+        let weight = b.he("weight", &[k, cin, cout], k * cin)?;
+        let bn = BatchNorm::new(&b.pp("bn"), cout)?;
+        let folded = Self::fold(&weight, &bn)?;
+        Ok(Self { weight, bn, folded })
+    }
+
+    fn fold(weight: &Tensor, bn: &BatchNorm) -> Result<(Tensor, Tensor)> {
+        let (scale, shift) = bn.affine()?;
+        Ok((weight.detach().broadcast_mul(&scale)?.contiguous()?, shift))
+    }
+
+    /// Recomputes the inference fold from the current parameter values.
+    pub fn refresh(&mut self) -> Result<()> {
+        self.folded = Self::fold(&self.weight, &self.bn)?;
+        Ok(())
+    }
+
+    /// Convolution (via `map`, or a plain matmul when `map` is `None` and
+    /// `K = 1`) followed by batch norm, then ReLU when `relu`.
+    pub fn forward(&self, x: &Tensor, map: Option<&Arc<KernelMap>>, mode: Mode, relu: bool) -> Result<Tensor> {
+        let conv = |x: &Tensor, w: &Tensor| -> Result<Tensor> {
+            match map {
+                Some(map) => sparse_conv(x, w, map),
+                None => x.matmul(&w.squeeze(0)?),
+            }
+        };
+        let y = match mode {
+            Mode::Train => self.bn.forward_train(&conv(x, &self.weight)?)?,
+            Mode::Infer => conv(x, &self.folded.0)?.broadcast_add(&self.folded.1)?,
+        };
+        if relu { y.relu() } else { Ok(y) }
+    }
+}
+
+/// A 2D convolution with bias on NCHW planes (same padding, stride 1).
+#[derive(Clone, Debug)]
+pub struct Conv2d {
+    pub weight: Tensor,
+    pub bias: Tensor,
+}
+
+impl Conv2d {
+    pub fn new(b: &Builder, cin: usize, cout: usize, k: usize) -> Result<Self> {
+        Ok(Self { weight: b.he("weight", &[cout, cin, k, k], cin * k * k)?, bias: b.constant("bias", &[cout], 0.0)? })
+    }
+
+    pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        let k = self.weight.dim(D::Minus1)?;
+        let y = x.conv2d(&self.weight, k / 2, 1, 1, 1)?;
+        y.broadcast_add(&self.bias.reshape((1, (), 1, 1))?)
+    }
+}
