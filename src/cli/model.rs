@@ -1,10 +1,148 @@
-//! `occugrasp model`.
+//! `occugrasp model`: inspect, create and smoke-run weight files.
+//!
+//! - `model info WEIGHTS`: preset, config, parameter count, estimated FLOPs
+//!   per 20,000-point cloud.
+//! - `model init --preset cpu --variant full --seed S --out FILE`: seeded weights.
+//! - `model run [--weights FILE | --preset P] [--points N]`: one forward on a
+//!   synthetic table scene; prints grasp and query-voxel counts, per-stage
+//!   times and peak memory (the "paper preset runs" check).
+
+use std::path::PathBuf;
+use std::time::Instant;
+
+use clap::Subcommand;
+
+use crate::model::{Config, GraspNet, Variant, synthetic};
 
 /// Arguments of `occugrasp model`.
 #[derive(Debug, clap::Args)]
-pub struct Args {}
+pub struct Args {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Print preset, config, parameter count and estimated FLOPs of a weight file.
+    Info {
+        /// The safetensors weight file.
+        weights: PathBuf,
+        /// Points per cloud for the FLOP estimate.
+        #[arg(long, default_value_t = 20_000)]
+        points: usize,
+    },
+    /// Write freshly initialised (seeded) weights.
+    Init {
+        #[arg(long, default_value = "cpu")]
+        preset: String,
+        #[arg(long, default_value = "full")]
+        variant: Variant,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// One forward on a synthetic table scene (weights from a file, or a
+    /// seeded preset); prints counts, stage times and peak memory.
+    Run {
+        #[arg(long)]
+        weights: Option<PathBuf>,
+        #[arg(long, default_value = "cpu")]
+        preset: String,
+        #[arg(long, default_value = "full")]
+        variant: Variant,
+        #[arg(long, default_value_t = 20_000)]
+        points: usize,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Forwards to run (the first is reported separately as warm-up).
+        #[arg(long, default_value_t = 1)]
+        repeat: usize,
+    },
+}
 
 /// Runs `occugrasp model`.
-pub fn run(_args: Args) -> anyhow::Result<()> {
-    anyhow::bail!("`occugrasp model` is not built yet")
+pub fn run(args: Args) -> anyhow::Result<()> {
+    match args.command {
+        Command::Info { weights, points } => {
+            let net = GraspNet::load(&weights)?;
+            print_info(&net, points)
+        }
+        Command::Init {
+            preset,
+            variant,
+            seed,
+            out,
+        } => {
+            let config = Config::preset(&preset)?.with_variant(variant);
+            let net = GraspNet::new(config, seed)?;
+            net.save(&out)?;
+            println!(
+                "wrote {} ({} parameters, preset {preset}, variant {variant}, seed {seed})",
+                out.display(),
+                net.parameter_count()
+            );
+            Ok(())
+        }
+        Command::Run {
+            weights,
+            preset,
+            variant,
+            points,
+            seed,
+            repeat,
+        } => {
+            let net = match weights {
+                Some(w) => GraspNet::load(w)?,
+                None => GraspNet::new(Config::preset(&preset)?.with_variant(variant), seed)?,
+            };
+            print_info(&net, points)?;
+            let cloud = synthetic::table_scene(points, seed);
+            for i in 0..repeat.max(1) {
+                let t = Instant::now();
+                let out = net.infer(&[&cloud], seed)?;
+                let ms = t.elapsed().as_secs_f64() * 1e3;
+                let inf = &out[0];
+                let queries = inf.occupancy.as_ref().map_or(0, |o| o.centres.len());
+                let occupied = inf
+                    .occupancy
+                    .as_ref()
+                    .map_or(0, |o| o.probability.iter().filter(|&&p| p >= 0.5).count());
+                let stages: Vec<String> = inf
+                    .stage_ms
+                    .iter()
+                    .map(|(n, t)| format!("{n} {t:.1}"))
+                    .collect();
+                println!(
+                    "run {i}: {ms:.1} ms, {} grasps, {queries} query voxels ({occupied} p>=0.5); stages ms: {}",
+                    inf.grasps.len(),
+                    stages.join(", ")
+                );
+            }
+            if let Some(kb) = peak_rss_kib() {
+                println!("peak RSS {:.1} MiB", kb as f64 / 1024.0);
+            }
+            Ok(())
+        }
+    }
+}
+
+fn print_info(net: &GraspNet, points: usize) -> anyhow::Result<()> {
+    let c = net.config();
+    println!("preset: {}", c.preset);
+    println!("variant: {}", c.variant);
+    println!("parameters: {}", net.parameter_count());
+    println!(
+        "estimated forward GFLOP per {points}-point cloud: {:.2}",
+        net.flops_per_cloud(points) / 1e9
+    );
+    println!("config: {}", serde_json::to_string(c)?);
+    Ok(())
+}
+
+/// Peak resident set size of this process (Linux `VmHWM`), KiB.
+fn peak_rss_kib() -> Option<u64> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
+    line.split_whitespace().nth(1)?.parse().ok()
 }

@@ -94,7 +94,11 @@ mod tests {
         let candidates: Vec<u32> = (0..300).filter(|i| i % 3 != 0).collect();
         for (m, start) in [(1, 0), (17, 5), (64, 100), (200, 199)] {
             let fast = farthest_point_sampling(&points, &candidates, m, start);
-            assert_eq!(fast, brute_force(&points, &candidates, m, start), "m={m} start={start}");
+            assert_eq!(
+                fast,
+                brute_force(&points, &candidates, m, start),
+                "m={m} start={start}"
+            );
         }
     }
 

@@ -60,8 +60,20 @@ impl SparseGeometry {
         }
         let up = down.iter().map(|m| Arc::new(m.transposed())).collect();
         let sub: Vec<Arc<KernelMap>> = levels.iter().map(|l| submanifold(l, 3)).collect();
-        let stem = if stem_kernel == 3 { sub[0].clone() } else { submanifold(&levels[0], stem_kernel) };
-        Ok(Self { levels, stem, sub, down, up, point_voxel, point_offsets })
+        let stem = if stem_kernel == 3 {
+            sub[0].clone()
+        } else {
+            submanifold(&levels[0], stem_kernel)
+        };
+        Ok(Self {
+            levels,
+            stem,
+            sub,
+            down,
+            up,
+            point_voxel,
+            point_offsets,
+        })
     }
 }
 
@@ -75,8 +87,16 @@ pub struct BasicBlock {
 
 impl BasicBlock {
     fn new(b: &Builder, cin: usize, cout: usize) -> Result<Self> {
-        let skip = if cin != cout { Some(ConvBn::new(&b.pp("skip"), 1, cin, cout)?) } else { None };
-        Ok(Self { conv1: ConvBn::new(&b.pp("conv1"), 27, cin, cout)?, conv2: ConvBn::new(&b.pp("conv2"), 27, cout, cout)?, skip })
+        let skip = if cin != cout {
+            Some(ConvBn::new(&b.pp("skip"), 1, cin, cout)?)
+        } else {
+            None
+        };
+        Ok(Self {
+            conv1: ConvBn::new(&b.pp("conv1"), 27, cin, cout)?,
+            conv2: ConvBn::new(&b.pp("conv2"), 27, cout, cout)?,
+            skip,
+        })
     }
 
     fn forward(&self, x: &Tensor, map: &Arc<KernelMap>, mode: Mode) -> Result<Tensor> {
@@ -125,7 +145,10 @@ impl Backbone {
         let mut skip_channels = vec![c];
         for (l, &w) in cfg.encoder.iter().enumerate() {
             let s = b.pp(format!("enc{}", l + 1));
-            enc.push(Stage { resample: ConvBn::new(&s.pp("down"), 8, c, c)?, block: BasicBlock::new(&s.pp("block"), c, w)? });
+            enc.push(Stage {
+                resample: ConvBn::new(&s.pp("down"), 8, c, c)?,
+                block: BasicBlock::new(&s.pp("block"), c, w)?,
+            });
             c = w;
             skip_channels.push(c);
         }
@@ -133,11 +156,20 @@ impl Backbone {
         for (l, &w) in cfg.decoder.iter().enumerate() {
             let s = b.pp(format!("dec{}", 4 - l));
             let skip = skip_channels[3 - l];
-            dec.push(Stage { resample: ConvBn::new(&s.pp("up"), 8, c, w)?, block: BasicBlock::new(&s.pp("block"), w + skip, w)? });
+            dec.push(Stage {
+                resample: ConvBn::new(&s.pp("up"), 8, c, w)?,
+                block: BasicBlock::new(&s.pp("block"), w + skip, w)?,
+            });
             c = w;
         }
         let head = Dense::new(&b.pp("head"), c, cfg.out_channels)?;
-        Ok(Self { stem, enc, dec, head, in_channels: cfg.in_channels })
+        Ok(Self {
+            stem,
+            enc,
+            dec,
+            head,
+            in_channels: cfg.in_channels,
+        })
     }
 
     /// Per finest-level voxel features `(V0, C_P)`.

@@ -14,7 +14,7 @@
 use std::sync::Arc;
 
 use candle_core::backend::BackendStorage;
-use candle_core::{WithDType, CpuStorage, CustomOp2, Layout, Result, Shape, Tensor};
+use candle_core::{CpuStorage, CustomOp2, Layout, Result, Shape, Tensor, WithDType};
 use rayon::prelude::*;
 
 use super::kernels::{Real, contiguous, same_dtype, to_vec, with_real};
@@ -58,7 +58,16 @@ fn taps<T: Real>(u: T, v: T, h: usize, w: usize) -> Taps<T> {
     };
     let (x0, x1, wx, dx_du) = axis(u, w);
     let (y0, y1, wy, dy_dv) = axis(v, h);
-    Taps { x0, x1, y0, y1, wx, wy, dx_du, dy_dv }
+    Taps {
+        x0,
+        x1,
+        y0,
+        y1,
+        wx,
+        wy,
+        dx_du,
+        dy_dv,
+    }
 }
 
 struct Dims {
@@ -75,8 +84,15 @@ fn forward<T: Real>(planes: &[T], uv: &[T], plane_of: &[u32], d: &Dims) -> Vec<T
     out.par_chunks_mut(d.c).enumerate().for_each(|(qs, dst)| {
         let t = taps(uv[2 * qs], uv[2 * qs + 1], d.h, d.w);
         let base = plane_of[qs] as usize * d.h * d.w;
-        let row = |y: usize, x: usize| &planes[(base + y * d.w + x) * d.c..(base + y * d.w + x + 1) * d.c];
-        let (r00, r01, r10, r11) = (row(t.y0, t.x0), row(t.y0, t.x1), row(t.y1, t.x0), row(t.y1, t.x1));
+        let row = |y: usize, x: usize| {
+            &planes[(base + y * d.w + x) * d.c..(base + y * d.w + x + 1) * d.c]
+        };
+        let (r00, r01, r10, r11) = (
+            row(t.y0, t.x0),
+            row(t.y0, t.x1),
+            row(t.y1, t.x0),
+            row(t.y1, t.x1),
+        );
         let (w00, w01) = ((one - t.wx) * (one - t.wy), t.wx * (one - t.wy));
         let (w10, w11) = ((one - t.wx) * t.wy, t.wx * t.wy);
         for ch in 0..d.c {
@@ -86,7 +102,13 @@ fn forward<T: Real>(planes: &[T], uv: &[T], plane_of: &[u32], d: &Dims) -> Vec<T
     out
 }
 
-fn backward<T: Real>(planes: &[T], uv: &[T], grad: &[T], plane_of: &[u32], d: &Dims) -> (Vec<T>, Vec<T>) {
+fn backward<T: Real>(
+    planes: &[T],
+    uv: &[T],
+    grad: &[T],
+    plane_of: &[u32],
+    d: &Dims,
+) -> (Vec<T>, Vec<T>) {
     let one = T::from_f64(1.0);
     let zero = T::from_f64(0.0);
     let mut dplanes = vec![zero; d.p * d.h * d.w * d.c];
@@ -96,12 +118,22 @@ fn backward<T: Real>(planes: &[T], uv: &[T], grad: &[T], plane_of: &[u32], d: &D
         let base = plane_of[qs] as usize * d.h * d.w;
         let g = &grad[qs * d.c..(qs + 1) * d.c];
         let idx = |y: usize, x: usize| (base + y * d.w + x) * d.c;
-        let (i00, i01, i10, i11) = (idx(t.y0, t.x0), idx(t.y0, t.x1), idx(t.y1, t.x0), idx(t.y1, t.x1));
+        let (i00, i01, i10, i11) = (
+            idx(t.y0, t.x0),
+            idx(t.y0, t.x1),
+            idx(t.y1, t.x0),
+            idx(t.y1, t.x1),
+        );
         let (w00, w01) = ((one - t.wx) * (one - t.wy), t.wx * (one - t.wy));
         let (w10, w11) = ((one - t.wx) * t.wy, t.wx * t.wy);
         let (mut gu, mut gv) = (zero, zero);
         for ch in 0..d.c {
-            let (f00, f01, f10, f11) = (planes[i00 + ch], planes[i01 + ch], planes[i10 + ch], planes[i11 + ch]);
+            let (f00, f01, f10, f11) = (
+                planes[i00 + ch],
+                planes[i01 + ch],
+                planes[i10 + ch],
+                planes[i11 + ch],
+            );
             gu += g[ch] * ((one - t.wy) * (f01 - f00) + t.wy * (f11 - f10));
             gv += g[ch] * ((one - t.wx) * (f10 - f00) + t.wx * (f11 - f01));
             dplanes[i00 + ch] += w00 * g[ch];
@@ -120,7 +152,10 @@ impl Bilinear {
         let (p, h, w, c) = planes.dims4()?;
         let (q, s, two) = uv.dims3()?;
         if two != 2 || q * s != self.plane_of.len() || h == 0 || w == 0 {
-            candle_core::bail!("bilinear: uv {uv:?} for {} samples on planes {planes:?}", self.plane_of.len());
+            candle_core::bail!(
+                "bilinear: uv {uv:?} for {} samples on planes {planes:?}",
+                self.plane_of.len()
+            );
         }
         if let Some(&bad) = self.plane_of.iter().find(|&&i| i as usize >= p) {
             candle_core::bail!("bilinear: plane index {bad} out of {p}");
@@ -134,21 +169,43 @@ impl CustomOp2 for Bilinear {
         "bilinear"
     }
 
-    fn cpu_fwd(&self, s1: &CpuStorage, l1: &Layout, s2: &CpuStorage, l2: &Layout) -> Result<(CpuStorage, Shape)> {
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
         let d = self.dims(l1.shape(), l2.shape())?;
         same_dtype(s1.dtype(), s2.dtype(), "bilinear")?;
         with_real!(s1.dtype(), T, {
-            let out = forward(contiguous::<T>(s1, l1)?, contiguous::<T>(s2, l2)?, &self.plane_of, &d);
+            let out = forward(
+                contiguous::<T>(s1, l1)?,
+                contiguous::<T>(s2, l2)?,
+                &self.plane_of,
+                &d,
+            );
             let q = self.plane_of.len() / d.s.max(1);
             Ok((T::to_cpu_storage_owned(out), Shape::from((q, d.s, d.c))))
         })
     }
 
-    fn bwd(&self, planes: &Tensor, uv: &Tensor, _res: &Tensor, grad: &Tensor) -> Result<(Option<Tensor>, Option<Tensor>)> {
+    fn bwd(
+        &self,
+        planes: &Tensor,
+        uv: &Tensor,
+        _res: &Tensor,
+        grad: &Tensor,
+    ) -> Result<(Option<Tensor>, Option<Tensor>)> {
         let d = self.dims(planes.shape(), uv.shape())?;
         with_real!(planes.dtype(), T, {
-            let (dp, duv) =
-                backward(&to_vec::<T>(planes)?, &to_vec::<T>(uv)?, &to_vec::<T>(grad)?, &self.plane_of, &d);
+            let (dp, duv) = backward(
+                &to_vec::<T>(planes)?,
+                &to_vec::<T>(uv)?,
+                &to_vec::<T>(grad)?,
+                &self.plane_of,
+                &d,
+            );
             let dp = Tensor::from_vec(dp, planes.shape(), planes.device())?;
             let duv = Tensor::from_vec(duv, uv.shape(), uv.device())?;
             Ok((Some(dp), Some(duv)))
@@ -159,7 +216,12 @@ impl CustomOp2 for Bilinear {
 /// Samples `planes (P, H, W, C)` at `uv (Q, S, 2)`, sample (q, s) on plane
 /// `plane_of[q·S + s]`; returns `(Q, S, C)`.
 pub fn bilinear(planes: &Tensor, uv: &Tensor, plane_of: &Arc<Vec<u32>>) -> Result<Tensor> {
-    planes.contiguous()?.apply_op2(&uv.contiguous()?, Bilinear { plane_of: plane_of.clone() })
+    planes.contiguous()?.apply_op2(
+        &uv.contiguous()?,
+        Bilinear {
+            plane_of: plane_of.clone(),
+        },
+    )
 }
 
 #[cfg(test)]
@@ -169,7 +231,13 @@ mod tests {
     use rand::{Rng, SeedableRng};
 
     /// Textbook bilinear interpolation written out independently.
-    fn formula(planes: &[f64], h: usize, w: usize, c: usize, p: usize, u: f64, v: f64, ch: usize) -> f64 {
+    fn formula(
+        planes: &[f64],
+        (h, w, c): (usize, usize, usize),
+        p: usize,
+        (u, v): (f64, f64),
+        ch: usize,
+    ) -> f64 {
         let x = (((u + 1.0) * w as f64 - 1.0) / 2.0).clamp(0.0, (w - 1) as f64);
         let y = (((v + 1.0) * h as f64 - 1.0) / 2.0).clamp(0.0, (h - 1) as f64);
         let (x0, y0) = (x.floor(), y.floor());
@@ -188,11 +256,16 @@ mod tests {
     fn bilinear_matches_formula_values_and_gradients() -> Result<()> {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(21);
         let (p, h, w, c, q, s) = (3, 5, 6, 4, 7, 2);
-        let pv: Vec<f64> = (0..p * h * w * c).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let pv: Vec<f64> = (0..p * h * w * c)
+            .map(|_| rng.random_range(-1.0..1.0))
+            .collect();
         // Some samples fall in the clamped border (zero coordinate gradient);
         // landing within eps of a kink (cell edge, clamp edge) has negligible odds.
-        let uvv: Vec<f64> = (0..q * s * 2).map(|_| rng.random_range(-0.95..0.95)).collect();
-        let plane_of: Arc<Vec<u32>> = Arc::new((0..q * s).map(|_| rng.random_range(0..p as u32)).collect());
+        let uvv: Vec<f64> = (0..q * s * 2)
+            .map(|_| rng.random_range(-0.95..0.95))
+            .collect();
+        let plane_of: Arc<Vec<u32>> =
+            Arc::new((0..q * s).map(|_| rng.random_range(0..p as u32)).collect());
         let dev = Device::Cpu;
         let planes = Var::from_tensor(&Tensor::from_vec(pv.clone(), (p, h, w, c), &dev)?)?;
         let uv = Var::from_tensor(&Tensor::from_vec(uvv.clone(), (q, s, 2), &dev)?)?;
@@ -201,7 +274,8 @@ mod tests {
             let mut r = Vec::new();
             for qs in 0..q * s {
                 for ch in 0..c {
-                    r.push(formula(pv, h, w, c, plane_of[qs] as usize, uvv[2 * qs], uvv[2 * qs + 1], ch));
+                    let uv = (uvv[2 * qs], uvv[2 * qs + 1]);
+                    r.push(formula(pv, (h, w, c), plane_of[qs] as usize, uv, ch));
                 }
             }
             r
@@ -210,27 +284,38 @@ mod tests {
         for (a, b) in got.iter().zip(reference(&pv, &uvv)) {
             assert!((a - b).abs() < 1e-12);
         }
-        let gv: Vec<f64> = (0..q * s * c).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let gv: Vec<f64> = (0..q * s * c)
+            .map(|_| rng.random_range(-1.0..1.0))
+            .collect();
         let g = Tensor::from_vec(gv.clone(), (q, s, c), &dev)?;
         let grads = (out * g)?.sum_all()?.backward()?;
         let dp = to_vec::<f64>(grads.get(planes.as_tensor()).unwrap())?;
         let duv = to_vec::<f64>(grads.get(uv.as_tensor()).unwrap())?;
-        let loss =
-            |pv: &[f64], uvv: &[f64]| -> f64 { reference(pv, uvv).iter().zip(&gv).map(|(a, b)| a * b).sum() };
+        let loss = |pv: &[f64], uvv: &[f64]| -> f64 {
+            reference(pv, uvv).iter().zip(&gv).map(|(a, b)| a * b).sum()
+        };
         let eps = 1e-6;
         for idx in 0..pv.len() {
             let (mut a, mut b) = (pv.clone(), pv.clone());
             a[idx] += eps;
             b[idx] -= eps;
             let fd = (loss(&a, &uvv) - loss(&b, &uvv)) / (2.0 * eps);
-            assert!((fd - dp[idx]).abs() < 1e-6, "dplanes[{idx}] {fd} vs {}", dp[idx]);
+            assert!(
+                (fd - dp[idx]).abs() < 1e-6,
+                "dplanes[{idx}] {fd} vs {}",
+                dp[idx]
+            );
         }
         for idx in 0..uvv.len() {
             let (mut a, mut b) = (uvv.clone(), uvv.clone());
             a[idx] += eps;
             b[idx] -= eps;
             let fd = (loss(&pv, &a) - loss(&pv, &b)) / (2.0 * eps);
-            assert!((fd - duv[idx]).abs() < 1e-5, "duv[{idx}] {fd} vs {}", duv[idx]);
+            assert!(
+                (fd - duv[idx]).abs() < 1e-5,
+                "duv[{idx}] {fd} vs {}",
+                duv[idx]
+            );
         }
         Ok(())
     }

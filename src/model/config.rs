@@ -173,10 +173,30 @@ impl Config {
             occupancy_threshold: 0.5,
             shape_points: 64,
             set_abstraction: vec![
-                SetAbstraction { centres: 32, radius: 0.25, neighbours: 16, mlp: vec![64, 64] },
-                SetAbstraction { centres: 16, radius: 0.5, neighbours: 16, mlp: vec![128, 128] },
-                SetAbstraction { centres: 8, radius: 1.0, neighbours: 8, mlp: vec![128, 256] },
-                SetAbstraction { centres: 1, radius: 4.0, neighbours: 8, mlp: vec![256, 256] },
+                SetAbstraction {
+                    centres: 32,
+                    radius: 0.25,
+                    neighbours: 16,
+                    mlp: vec![64, 64],
+                },
+                SetAbstraction {
+                    centres: 16,
+                    radius: 0.5,
+                    neighbours: 16,
+                    mlp: vec![128, 128],
+                },
+                SetAbstraction {
+                    centres: 8,
+                    radius: 1.0,
+                    neighbours: 8,
+                    mlp: vec![128, 256],
+                },
+                SetAbstraction {
+                    centres: 1,
+                    radius: 4.0,
+                    neighbours: 8,
+                    mlp: vec![256, 256],
+                },
             ],
             key_points: 16,
             head_hidden: 256,
@@ -211,10 +231,30 @@ impl Config {
             occupancy_hidden: 32,
             shape_points: 32,
             set_abstraction: vec![
-                SetAbstraction { centres: 16, radius: 0.3, neighbours: 8, mlp: vec![16, 32] },
-                SetAbstraction { centres: 8, radius: 0.6, neighbours: 8, mlp: vec![32, 32] },
-                SetAbstraction { centres: 4, radius: 1.2, neighbours: 4, mlp: vec![32, 48] },
-                SetAbstraction { centres: 1, radius: 4.0, neighbours: 4, mlp: vec![48, 64] },
+                SetAbstraction {
+                    centres: 16,
+                    radius: 0.3,
+                    neighbours: 8,
+                    mlp: vec![16, 32],
+                },
+                SetAbstraction {
+                    centres: 8,
+                    radius: 0.6,
+                    neighbours: 8,
+                    mlp: vec![32, 32],
+                },
+                SetAbstraction {
+                    centres: 4,
+                    radius: 1.2,
+                    neighbours: 4,
+                    mlp: vec![32, 48],
+                },
+                SetAbstraction {
+                    centres: 1,
+                    radius: 4.0,
+                    neighbours: 4,
+                    mlp: vec![48, 64],
+                },
             ],
             key_points: 8,
             head_hidden: 64,
@@ -250,10 +290,30 @@ impl Config {
             occupancy_hidden: 4,
             shape_points: 8,
             set_abstraction: vec![
-                SetAbstraction { centres: 4, radius: 0.5, neighbours: 4, mlp: vec![4] },
-                SetAbstraction { centres: 2, radius: 1.0, neighbours: 2, mlp: vec![4] },
-                SetAbstraction { centres: 2, radius: 2.0, neighbours: 2, mlp: vec![4] },
-                SetAbstraction { centres: 1, radius: 4.0, neighbours: 2, mlp: vec![6] },
+                SetAbstraction {
+                    centres: 4,
+                    radius: 0.5,
+                    neighbours: 4,
+                    mlp: vec![4],
+                },
+                SetAbstraction {
+                    centres: 2,
+                    radius: 1.0,
+                    neighbours: 2,
+                    mlp: vec![4],
+                },
+                SetAbstraction {
+                    centres: 2,
+                    radius: 2.0,
+                    neighbours: 2,
+                    mlp: vec![4],
+                },
+                SetAbstraction {
+                    centres: 1,
+                    radius: 4.0,
+                    neighbours: 2,
+                    mlp: vec![6],
+                },
             ],
             key_points: 2,
             head_hidden: 6,
@@ -286,7 +346,10 @@ impl Config {
 
     /// Width of the set-abstraction output.
     pub fn shape_encoder_channels(&self) -> usize {
-        self.set_abstraction.last().and_then(|l| l.mlp.last().copied()).unwrap_or(0)
+        self.set_abstraction
+            .last()
+            .and_then(|l| l.mlp.last().copied())
+            .unwrap_or(0)
     }
 
     /// Width of the feature the grasp decoder reads, per variant.
@@ -300,19 +363,45 @@ impl Config {
     /// Checks the sizes are usable (clear errors instead of shape panics later).
     pub fn validate(&self) -> anyhow::Result<()> {
         let b = &self.backbone;
-        anyhow::ensure!(b.voxel_size > 0.0 && self.query_voxel_size > 0.0, "voxel sizes must be positive");
-        anyhow::ensure!(b.stem_kernel % 2 == 1, "stem_kernel must be odd");
-        anyhow::ensure!(self.num_grasp_points > 0, "num_grasp_points must be positive");
-        anyhow::ensure!(self.num_views > 0 && self.num_angles > 0 && self.num_depths > 0, "empty head");
-        anyhow::ensure!(self.num_groups > 0 && self.plane_resolution > 1, "need ≥ 1 group and planes ≥ 2 cells");
-        anyhow::ensure!(self.set_abstraction.len() == 4, "the shape encoder has 4 set-abstraction layers");
         anyhow::ensure!(
-            self.set_abstraction.iter().all(|l| l.centres > 0 && l.neighbours > 0 && !l.mlp.is_empty()),
+            b.voxel_size > 0.0 && self.query_voxel_size > 0.0,
+            "voxel sizes must be positive"
+        );
+        anyhow::ensure!(b.stem_kernel % 2 == 1, "stem_kernel must be odd");
+        anyhow::ensure!(
+            self.num_grasp_points > 0,
+            "num_grasp_points must be positive"
+        );
+        anyhow::ensure!(
+            self.num_views > 0 && self.num_angles > 0 && self.num_depths > 0,
+            "empty head"
+        );
+        anyhow::ensure!(
+            self.num_groups > 0 && self.plane_resolution > 1,
+            "need ≥ 1 group and planes ≥ 2 cells"
+        );
+        anyhow::ensure!(
+            self.set_abstraction.len() == 4,
+            "the shape encoder has 4 set-abstraction layers"
+        );
+        anyhow::ensure!(
+            self.set_abstraction
+                .iter()
+                .all(|l| l.centres > 0 && l.neighbours > 0 && !l.mlp.is_empty()),
             "set-abstraction layers need centres, neighbours and an MLP"
         );
-        anyhow::ensure!(self.shape_points > 0 && self.key_points > 0, "shape_points and key_points must be positive");
-        anyhow::ensure!(!self.crop_mlp.is_empty() && self.crop_neighbours > 0, "empty no_occupancy crop");
-        anyhow::ensure!(self.cylinder_min < self.cylinder_max && self.cylinder_radius > 0.0, "bad cylinder");
+        anyhow::ensure!(
+            self.shape_points > 0 && self.key_points > 0,
+            "shape_points and key_points must be positive"
+        );
+        anyhow::ensure!(
+            !self.crop_mlp.is_empty() && self.crop_neighbours > 0,
+            "empty no_occupancy crop"
+        );
+        anyhow::ensure!(
+            self.cylinder_min < self.cylinder_max && self.cylinder_radius > 0.0,
+            "bad cylinder"
+        );
         Ok(())
     }
 }

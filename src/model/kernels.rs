@@ -22,11 +22,19 @@ pub struct MatRef<'a, T> {
 impl<'a, T> MatRef<'a, T> {
     /// A row-major `rows × cols` matrix.
     pub fn rows(data: &'a [T], cols: usize) -> Self {
-        Self { data, row_stride: cols, col_stride: 1 }
+        Self {
+            data,
+            row_stride: cols,
+            col_stride: 1,
+        }
     }
     /// The transpose of a row-major `rows × cols` matrix.
     pub fn transposed(data: &'a [T], cols: usize) -> Self {
-        Self { data, row_stride: 1, col_stride: cols }
+        Self {
+            data,
+            row_stride: 1,
+            col_stride: cols,
+        }
     }
 }
 

@@ -45,14 +45,28 @@ pub struct Builder {
 impl Builder {
     /// A fresh store whose initial values come from `seed`.
     pub fn new(seed: u64, dtype: DType) -> Self {
-        let inner = StoreInner { vars: BTreeMap::new(), rng: rand_chacha::ChaCha8Rng::seed_from_u64(seed), dtype };
-        Self { inner: Rc::new(RefCell::new(inner)), prefix: String::new() }
+        let inner = StoreInner {
+            vars: BTreeMap::new(),
+            rng: rand_chacha::ChaCha8Rng::seed_from_u64(seed),
+            dtype,
+        };
+        Self {
+            inner: Rc::new(RefCell::new(inner)),
+            prefix: String::new(),
+        }
     }
 
     /// A child builder for sub-module `name`.
     pub fn pp(&self, name: impl std::fmt::Display) -> Self {
-        let prefix = if self.prefix.is_empty() { name.to_string() } else { format!("{}.{name}", self.prefix) };
-        Self { inner: self.inner.clone(), prefix }
+        let prefix = if self.prefix.is_empty() {
+            name.to_string()
+        } else {
+            format!("{}.{name}", self.prefix)
+        };
+        Self {
+            inner: self.inner.clone(),
+            prefix,
+        }
     }
 
     fn insert(&self, name: &str, values: Vec<f64>, shape: &[usize]) -> Result<Tensor> {
@@ -104,7 +118,10 @@ pub struct Dense {
 
 impl Dense {
     pub fn new(b: &Builder, cin: usize, cout: usize) -> Result<Self> {
-        Ok(Self { weight: b.he("weight", &[cin, cout], cin)?, bias: b.constant("bias", &[cout], 0.0)? })
+        Ok(Self {
+            weight: b.he("weight", &[cin, cout], cin)?,
+            bias: b.constant("bias", &[cout], 0.0)?,
+        })
     }
 
     pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
@@ -164,7 +181,12 @@ impl BatchNorm {
         let bias = b.constant("bias", &[c], 0.0)?;
         b.constant("running_mean", &[c], 0.0)?;
         b.constant("running_var", &[c], 1.0)?;
-        Ok(Self { weight, bias, running_mean: b.var("running_mean"), running_var: b.var("running_var") })
+        Ok(Self {
+            weight,
+            bias,
+            running_mean: b.var("running_mean"),
+            running_var: b.var("running_var"),
+        })
     }
 
     /// Training forward: normalise with the batch statistics and update the
@@ -176,8 +198,10 @@ impl BatchNorm {
         let var = centred.sqr()?.mean_keepdim(0)?;
         let y = centred.broadcast_div(&(var.clone() + BN_EPS)?.sqrt()?)?;
         let unbiased = (var.detach() * (n as f64 / (n.max(2) - 1) as f64))?.squeeze(0)?;
-        let rm = ((self.running_mean.as_tensor() * (1.0 - BN_MOMENTUM))? + (mean.detach().squeeze(0)? * BN_MOMENTUM)?)?;
-        let rv = ((self.running_var.as_tensor() * (1.0 - BN_MOMENTUM))? + (unbiased * BN_MOMENTUM)?)?;
+        let rm = ((self.running_mean.as_tensor() * (1.0 - BN_MOMENTUM))?
+            + (mean.detach().squeeze(0)? * BN_MOMENTUM)?)?;
+        let rv =
+            ((self.running_var.as_tensor() * (1.0 - BN_MOMENTUM))? + (unbiased * BN_MOMENTUM)?)?;
         self.running_mean.set(&rm)?;
         self.running_var.set(&rv)?;
         y.broadcast_mul(&self.weight)?.broadcast_add(&self.bias)
@@ -186,7 +210,9 @@ impl BatchNorm {
     /// Per-channel (scale, shift) so that `bn(x) = x·scale + shift` with the
     /// running statistics.
     pub fn affine(&self) -> Result<(Tensor, Tensor)> {
-        let scale = self.weight.broadcast_div(&(self.running_var.as_tensor() + BN_EPS)?.sqrt()?)?;
+        let scale = self
+            .weight
+            .broadcast_div(&(self.running_var.as_tensor() + BN_EPS)?.sqrt()?)?;
         let shift = (&self.bias - self.running_mean.as_tensor().mul(&scale)?)?;
         Ok((scale.detach(), shift.detach()))
     }
@@ -222,7 +248,13 @@ impl ConvBn {
 
     /// Convolution (via `map`, or a plain matmul when `map` is `None` and
     /// `K = 1`) followed by batch norm, then ReLU when `relu`.
-    pub fn forward(&self, x: &Tensor, map: Option<&Arc<KernelMap>>, mode: Mode, relu: bool) -> Result<Tensor> {
+    pub fn forward(
+        &self,
+        x: &Tensor,
+        map: Option<&Arc<KernelMap>>,
+        mode: Mode,
+        relu: bool,
+    ) -> Result<Tensor> {
         let conv = |x: &Tensor, w: &Tensor| -> Result<Tensor> {
             match map {
                 Some(map) => sparse_conv(x, w, map),
@@ -246,7 +278,10 @@ pub struct Conv2d {
 
 impl Conv2d {
     pub fn new(b: &Builder, cin: usize, cout: usize, k: usize) -> Result<Self> {
-        Ok(Self { weight: b.he("weight", &[cout, cin, k, k], cin * k * k)?, bias: b.constant("bias", &[cout], 0.0)? })
+        Ok(Self {
+            weight: b.he("weight", &[cout, cin, k, k], cin * k * k)?,
+            bias: b.constant("bias", &[cout], 0.0)?,
+        })
     }
 
     pub fn forward(&self, x: &Tensor) -> Result<Tensor> {

@@ -12,7 +12,7 @@
 use std::sync::Arc;
 
 use candle_core::backend::BackendStorage;
-use candle_core::{WithDType, CpuStorage, CustomOp1, Layout, Result, Shape, Tensor};
+use candle_core::{CpuStorage, CustomOp1, Layout, Result, Shape, Tensor, WithDType};
 use rayon::prelude::*;
 
 use super::kernels::{Real, contiguous, split_ranges, to_vec, with_real};
@@ -74,7 +74,14 @@ fn forward<T: Real>(src: &[T], pairs: &ScatterPairs, c: usize) -> Vec<T> {
     out
 }
 
-fn backward<T: Real>(src: &[T], out: &[T], grad: &[T], pairs: &ScatterPairs, n_src: usize, c: usize) -> Vec<T> {
+fn backward<T: Real>(
+    src: &[T],
+    out: &[T],
+    grad: &[T],
+    pairs: &ScatterPairs,
+    n_src: usize,
+    c: usize,
+) -> Vec<T> {
     let zero = T::from_f64(0.0);
     let mut dsrc = vec![zero; n_src * c];
     let mut taken = vec![false; c];
@@ -102,22 +109,32 @@ impl CustomOp1 for ScatterMax {
 
     fn cpu_fwd(&self, storage: &CpuStorage, layout: &Layout) -> Result<(CpuStorage, Shape)> {
         let (n_src, c) = layout.shape().dims2()?;
-        if let Some(&(s, _)) = self.pairs.pairs.iter().max_by_key(|p| p.0) {
-            if s as usize >= n_src {
-                candle_core::bail!("scatter-max: source row {s} out of {n_src}");
-            }
+        if let Some(&(s, _)) = self.pairs.pairs.iter().max_by_key(|p| p.0)
+            && s as usize >= n_src
+        {
+            candle_core::bail!("scatter-max: source row {s} out of {n_src}");
         }
         with_real!(storage.dtype(), T, {
             let src = contiguous::<T>(storage, layout)?;
             let out = forward(src, &self.pairs, c);
-            Ok((T::to_cpu_storage_owned(out), Shape::from((self.pairs.n_dst, c))))
+            Ok((
+                T::to_cpu_storage_owned(out),
+                Shape::from((self.pairs.n_dst, c)),
+            ))
         })
     }
 
     fn bwd(&self, arg: &Tensor, res: &Tensor, grad: &Tensor) -> Result<Option<Tensor>> {
         let (n_src, c) = arg.dims2()?;
         with_real!(arg.dtype(), T, {
-            let d = backward(&to_vec::<T>(arg)?, &to_vec::<T>(res)?, &to_vec::<T>(grad)?, &self.pairs, n_src, c);
+            let d = backward(
+                &to_vec::<T>(arg)?,
+                &to_vec::<T>(res)?,
+                &to_vec::<T>(grad)?,
+                &self.pairs,
+                n_src,
+                c,
+            );
             Ok(Some(Tensor::from_vec(d, (n_src, c), arg.device())?))
         })
     }
@@ -125,7 +142,27 @@ impl CustomOp1 for ScatterMax {
 
 /// Max-pools rows of `src` into `pairs.n_dst` rows.
 pub fn scatter_max(src: &Tensor, pairs: &Arc<ScatterPairs>) -> Result<Tensor> {
-    src.contiguous()?.apply_op1(ScatterMax { pairs: pairs.clone() })
+    src.contiguous()?.apply_op1(ScatterMax {
+        pairs: pairs.clone(),
+    })
+}
+
+/// Max over consecutive groups of `group` rows: `(n·group, C)` → `(n, C)`.
+/// Unlike candle's `max` over a dim, whose backward sends the full gradient to
+/// every tied element, ties here (duplicated, padded group members) get it once.
+pub fn group_max(x: &Tensor, group: usize) -> Result<Tensor> {
+    let rows = x.dim(0)?;
+    if group == 0 || rows % group != 0 {
+        candle_core::bail!("group_max: {rows} rows do not split into groups of {group}");
+    }
+    let pairs = (0..rows as u32).map(|i| (i, i / group as u32)).collect();
+    scatter_max(
+        x,
+        &Arc::new(ScatterPairs {
+            pairs,
+            n_dst: rows / group,
+        }),
+    )
 }
 
 #[cfg(test)]
@@ -138,10 +175,18 @@ mod tests {
     fn scatter_max_matches_loop_values_and_gradients() -> Result<()> {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
         let (n_src, n_dst, c) = (40, 12, 5);
-        let pairs: Vec<(u32, u32)> =
-            (0..90).map(|_| (rng.random_range(0..n_src as u32), rng.random_range(0..n_dst as u32 - 2))).collect();
+        let pairs: Vec<(u32, u32)> = (0..90)
+            .map(|_| {
+                (
+                    rng.random_range(0..n_src as u32),
+                    rng.random_range(0..n_dst as u32 - 2),
+                )
+            })
+            .collect();
         let sp = Arc::new(ScatterPairs::new(pairs.clone(), n_dst));
-        let sv: Vec<f64> = (0..n_src * c).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let sv: Vec<f64> = (0..n_src * c)
+            .map(|_| rng.random_range(-1.0..1.0))
+            .collect();
         let dev = Device::Cpu;
         let src = Var::from_tensor(&Tensor::from_vec(sv.clone(), (n_src, c), &dev)?)?;
         let out = scatter_max(src.as_tensor(), &sp)?;
@@ -155,11 +200,15 @@ mod tests {
                     *slot = slot.max(v);
                 }
             }
-            r.iter().map(|&v| if v == f64::NEG_INFINITY { 0.0 } else { v }).collect()
+            r.iter()
+                .map(|&v| if v == f64::NEG_INFINITY { 0.0 } else { v })
+                .collect()
         };
         assert_eq!(to_vec::<f64>(&out)?, reference(&sv));
 
-        let gv: Vec<f64> = (0..n_dst * c).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let gv: Vec<f64> = (0..n_dst * c)
+            .map(|_| rng.random_range(-1.0..1.0))
+            .collect();
         let g = Tensor::from_vec(gv.clone(), (n_dst, c), &dev)?;
         let grads = (out * g)?.sum_all()?.backward()?;
         let ds = to_vec::<f64>(grads.get(src.as_tensor()).unwrap())?;
@@ -170,8 +219,35 @@ mod tests {
             p[idx] += eps;
             m[idx] -= eps;
             let fd = (loss(&p) - loss(&m)) / (2.0 * eps);
-            assert!((fd - ds[idx]).abs() < 1e-6, "grad[{idx}] fd {fd} vs {}", ds[idx]);
+            assert!(
+                (fd - ds[idx]).abs() < 1e-6,
+                "grad[{idx}] fd {fd} vs {}",
+                ds[idx]
+            );
         }
+        Ok(())
+    }
+
+    #[test]
+    fn group_max_counts_duplicates_once() -> Result<()> {
+        let dev = Device::Cpu;
+        let x = Var::from_tensor(&Tensor::new(
+            &[[1.0f64, -2.0], [3.0, -2.0], [3.0, -5.0], [0.5, 4.0]],
+            &dev,
+        )?)?;
+        let y = group_max(x.as_tensor(), 2)?;
+        assert_eq!(y.to_vec2::<f64>()?, vec![vec![3.0, -2.0], vec![3.0, 4.0]]);
+        let g = y.sum_all()?.backward()?;
+        let g = g.get(x.as_tensor()).unwrap().to_vec2::<f64>()?;
+        assert_eq!(
+            g,
+            vec![
+                vec![0.0, 1.0],
+                vec![1.0, 0.0],
+                vec![1.0, 0.0],
+                vec![0.0, 1.0]
+            ]
+        );
         Ok(())
     }
 

@@ -21,10 +21,12 @@ use std::hash::{BuildHasherDefault, Hasher};
 use std::sync::Arc;
 
 use candle_core::backend::BackendStorage;
-use candle_core::{WithDType, CpuStorage, CustomOp2, Layout, Result, Shape, Tensor};
+use candle_core::{CpuStorage, CustomOp2, Layout, Result, Shape, Tensor, WithDType};
 use rayon::prelude::*;
 
-use super::kernels::{MatRef, Real, contiguous, matmul, same_dtype, split_ranges, to_vec, with_real};
+use super::kernels::{
+    MatRef, Real, contiguous, matmul, same_dtype, split_ranges, to_vec, with_real,
+};
 
 /// Multiplicative hash for packed voxel keys (std's SipHash is 5× slower here
 /// and the keys are not attacker-chosen in a way that matters for a local map).
@@ -58,7 +60,10 @@ pub const MAX_BATCH: usize = 1 << (64 - 3 * COORD_BITS);
 pub fn pack_key(b: u32, c: [i32; 3]) -> u64 {
     let mask = (1u64 << COORD_BITS) - 1;
     let enc = |v: i32| ((v + COORD_LIMIT) as u64) & mask;
-    (u64::from(b) << (3 * COORD_BITS)) | (enc(c[0]) << (2 * COORD_BITS)) | (enc(c[1]) << COORD_BITS) | enc(c[2])
+    (u64::from(b) << (3 * COORD_BITS))
+        | (enc(c[0]) << (2 * COORD_BITS))
+        | (enc(c[1]) << COORD_BITS)
+        | enc(c[2])
 }
 
 /// One level of the sparse grid: sorted voxel coordinates and their index.
@@ -98,8 +103,11 @@ pub fn unique_sites(entries: &[(u32, [i32; 3])]) -> Result<(VoxelLevel, Vec<u32>
             candle_core::bail!("voxel coordinate {c:?} (batch {b}) outside the sparse grid range");
         }
     }
-    let mut keys: Vec<(u64, u32)> =
-        entries.iter().enumerate().map(|(i, &(b, c))| (pack_key(b, c), i as u32)).collect();
+    let mut keys: Vec<(u64, u32)> = entries
+        .iter()
+        .enumerate()
+        .map(|(i, &(b, c))| (pack_key(b, c), i as u32))
+        .collect();
     keys.sort_unstable();
     let mut coords = Vec::new();
     let mut site_of = vec![0u32; entries.len()];
@@ -117,12 +125,17 @@ pub fn unique_sites(entries: &[(u32, [i32; 3])]) -> Result<(VoxelLevel, Vec<u32>
 /// Coarsens a level by 2 (floor division); returns the coarse level and the
 /// kernel-2 stride-2 map from `fine` (inputs) to the coarse level (outputs).
 pub fn downsample(fine: &VoxelLevel) -> Result<(VoxelLevel, Arc<KernelMap>)> {
-    let coarse_entries: Vec<(u32, [i32; 3])> =
-        fine.coords.iter().map(|&(b, c)| (b, c.map(|v| v.div_euclid(2)))).collect();
+    let coarse_entries: Vec<(u32, [i32; 3])> = fine
+        .coords
+        .iter()
+        .map(|&(b, c)| (b, c.map(|v| v.div_euclid(2))))
+        .collect();
     let (coarse, parent) = unique_sites(&coarse_entries)?;
     let mut pairs = vec![Vec::new(); 8];
     for (i, &(_, c)) in fine.coords.iter().enumerate() {
-        let k = c.iter().fold(0, |acc, v| acc * 2 + v.rem_euclid(2) as usize);
+        let k = c
+            .iter()
+            .fold(0, |acc, v| acc * 2 + v.rem_euclid(2) as usize);
         pairs[k].push((i as u32, parent[i]));
     }
     let map = KernelMap::new(fine.len(), coarse.len(), pairs);
@@ -180,12 +193,22 @@ impl KernelMap {
                 t
             })
             .collect();
-        Self { n_in, n_out, forward: pairs, backward }
+        Self {
+            n_in,
+            n_out,
+            forward: pairs,
+            backward,
+        }
     }
 
     /// The transposed map (for transposed convolutions): inputs and outputs swap.
     pub fn transposed(&self) -> Self {
-        Self { n_in: self.n_out, n_out: self.n_in, forward: self.backward.clone(), backward: self.forward.clone() }
+        Self {
+            n_in: self.n_out,
+            n_out: self.n_in,
+            forward: self.backward.clone(),
+            backward: self.forward.clone(),
+        }
     }
 
     /// Number of kernel offsets.
@@ -238,10 +261,23 @@ fn gather_gemm_scatter<T: Real>(
             }
             product.resize(part.len() * cout, zero);
             let wk = &w[k * cin * cout..(k + 1) * cin * cout];
-            let rhs = if transpose_w { MatRef::transposed(wk, cin) } else { MatRef::rows(wk, cout) };
-            matmul(&mut product, false, MatRef::rows(&gathered, cin), rhs, part.len(), cout, cin);
+            let rhs = if transpose_w {
+                MatRef::transposed(wk, cin)
+            } else {
+                MatRef::rows(wk, cout)
+            };
+            matmul(
+                &mut product,
+                false,
+                MatRef::rows(&gathered, cin),
+                rhs,
+                part.len(),
+                cout,
+                cin,
+            );
             for (row, &(_, o)) in part.iter().enumerate() {
-                let d = &mut dst[(o as usize - range.start) * cout..(o as usize - range.start + 1) * cout];
+                let d = &mut dst
+                    [(o as usize - range.start) * cout..(o as usize - range.start + 1) * cout];
                 for (a, &b) in d.iter_mut().zip(&product[row * cout..(row + 1) * cout]) {
                     *a += b;
                 }
@@ -255,18 +291,28 @@ fn gather_gemm_scatter<T: Real>(
 fn weight_grad<T: Real>(x: &[T], grad: &[T], map: &KernelMap, cin: usize, cout: usize) -> Vec<T> {
     let zero = T::from_f64(0.0);
     let mut dw = vec![zero; map.volume() * cin * cout];
-    dw.par_chunks_mut(cin * cout).zip(map.forward.par_iter()).for_each(|(dwk, list)| {
-        if list.is_empty() {
-            return;
-        }
-        let mut xs = Vec::with_capacity(list.len() * cin);
-        let mut gs = Vec::with_capacity(list.len() * cout);
-        for &(i, o) in list {
-            xs.extend_from_slice(&x[i as usize * cin..(i as usize + 1) * cin]);
-            gs.extend_from_slice(&grad[o as usize * cout..(o as usize + 1) * cout]);
-        }
-        matmul(dwk, false, MatRef::transposed(&xs, cin), MatRef::rows(&gs, cout), cin, cout, list.len());
-    });
+    dw.par_chunks_mut(cin * cout)
+        .zip(map.forward.par_iter())
+        .for_each(|(dwk, list)| {
+            if list.is_empty() {
+                return;
+            }
+            let mut xs = Vec::with_capacity(list.len() * cin);
+            let mut gs = Vec::with_capacity(list.len() * cout);
+            for &(i, o) in list {
+                xs.extend_from_slice(&x[i as usize * cin..(i as usize + 1) * cin]);
+                gs.extend_from_slice(&grad[o as usize * cout..(o as usize + 1) * cout]);
+            }
+            matmul(
+                dwk,
+                false,
+                MatRef::transposed(&xs, cin),
+                MatRef::rows(&gs, cout),
+                cin,
+                cout,
+                list.len(),
+            );
+        });
     dw
 }
 
@@ -282,7 +328,13 @@ impl CustomOp2 for SparseConv {
         "sparse-conv"
     }
 
-    fn cpu_fwd(&self, s1: &CpuStorage, l1: &Layout, s2: &CpuStorage, l2: &Layout) -> Result<(CpuStorage, Shape)> {
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
         let (n_in, cin) = l1.shape().dims2()?;
         let (k, cin_w, cout) = l2.shape().dims3()?;
         if n_in != self.map.n_in || cin != cin_w || k != self.map.volume() {
@@ -297,19 +349,30 @@ impl CustomOp2 for SparseConv {
         with_real!(s1.dtype(), T, {
             let x = contiguous::<T>(s1, l1)?;
             let w = contiguous::<T>(s2, l2)?;
-            let out = gather_gemm_scatter(x, w, &self.map.forward, self.map.n_out, cin, cout, false);
-            Ok((T::to_cpu_storage_owned(out), Shape::from((self.map.n_out, cout))))
+            let out =
+                gather_gemm_scatter(x, w, &self.map.forward, self.map.n_out, cin, cout, false);
+            Ok((
+                T::to_cpu_storage_owned(out),
+                Shape::from((self.map.n_out, cout)),
+            ))
         })
     }
 
-    fn bwd(&self, x: &Tensor, w: &Tensor, _res: &Tensor, grad: &Tensor) -> Result<(Option<Tensor>, Option<Tensor>)> {
+    fn bwd(
+        &self,
+        x: &Tensor,
+        w: &Tensor,
+        _res: &Tensor,
+        grad: &Tensor,
+    ) -> Result<(Option<Tensor>, Option<Tensor>)> {
         let (_, cin) = x.dims2()?;
         let (k, _, cout) = w.dims3()?;
         with_real!(x.dtype(), T, {
             let xv = to_vec::<T>(x)?;
             let wv = to_vec::<T>(w)?;
             let gv = to_vec::<T>(grad)?;
-            let dx = gather_gemm_scatter(&gv, &wv, &self.map.backward, self.map.n_in, cout, cin, true);
+            let dx =
+                gather_gemm_scatter(&gv, &wv, &self.map.backward, self.map.n_in, cout, cin, true);
             let dw = weight_grad(&xv, &gv, &self.map, cin, cout);
             let dx = Tensor::from_vec(dx, (self.map.n_in, cin), x.device())?;
             let dw = Tensor::from_vec(dw, (k, cin, cout), w.device())?;
@@ -320,7 +383,8 @@ impl CustomOp2 for SparseConv {
 
 /// Applies [`SparseConv`] with `map` to `x` and weight `w`.
 pub fn sparse_conv(x: &Tensor, w: &Tensor, map: &Arc<KernelMap>) -> Result<Tensor> {
-    x.contiguous()?.apply_op2(&w.contiguous()?, SparseConv { map: map.clone() })
+    x.contiguous()?
+        .apply_op2(&w.contiguous()?, SparseConv { map: map.clone() })
 }
 
 #[cfg(test)]
@@ -349,14 +413,22 @@ mod tests {
     /// The dense reference: scatter the sites into a dense zero-filled grid
     /// (origin at -8), run an ordinary zero-padded 3D correlation over the
     /// whole grid, and read it back at the sites.
-    fn dense_submanifold(level: &VoxelLevel, x: &[f64], w: &[f64], k: i32, cin: usize, cout: usize) -> Vec<f64> {
+    fn dense_submanifold(
+        level: &VoxelLevel,
+        x: &[f64],
+        w: &[f64],
+        k: i32,
+        cin: usize,
+        cout: usize,
+    ) -> Vec<f64> {
         const D: i32 = 16;
         let cell = |b: u32, c: [i32; 3]| -> usize {
             (((b as i32 * D + c[0] + 8) * D + c[1] + 8) * D + c[2] + 8) as usize
         };
         let mut grid = vec![0.0; 2 * (D * D * D) as usize * cin];
         for (i, &(b, c)) in level.coords.iter().enumerate() {
-            grid[cell(b, c) * cin..(cell(b, c) + 1) * cin].copy_from_slice(&x[i * cin..(i + 1) * cin]);
+            grid[cell(b, c) * cin..(cell(b, c) + 1) * cin]
+                .copy_from_slice(&x[i * cin..(i + 1) * cin]);
         }
         let r = k / 2;
         let mut dense = vec![0.0; 2 * (D * D * D) as usize * cout];
@@ -374,8 +446,8 @@ mod tests {
                                         let i = cell(b, n);
                                         for co in 0..cout {
                                             for ci in 0..cin {
-                                                dense[o * cout + co] +=
-                                                    grid[i * cin + ci] * w[(off * cin + ci) * cout + co];
+                                                dense[o * cout + co] += grid[i * cin + ci]
+                                                    * w[(off * cin + ci) * cout + co];
                                             }
                                         }
                                     }
@@ -396,7 +468,10 @@ mod tests {
 
     fn max_abs_diff(a: &[f64], b: &[f64]) -> f64 {
         assert_eq!(a.len(), b.len());
-        a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0, f64::max)
+        a.iter()
+            .zip(b)
+            .map(|(x, y)| (x - y).abs())
+            .fold(0.0, f64::max)
     }
 
     #[test]
@@ -407,8 +482,12 @@ mod tests {
         let (cin, cout) = (3, 4);
         let map = submanifold(&level, 3);
         let dev = Device::Cpu;
-        let xv: Vec<f64> = (0..level.len() * cin).map(|_| rng.random_range(-1.0..1.0)).collect();
-        let wv: Vec<f64> = (0..27 * cin * cout).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let xv: Vec<f64> = (0..level.len() * cin)
+            .map(|_| rng.random_range(-1.0..1.0))
+            .collect();
+        let wv: Vec<f64> = (0..27 * cin * cout)
+            .map(|_| rng.random_range(-1.0..1.0))
+            .collect();
         let x = Var::from_tensor(&Tensor::from_vec(xv.clone(), (level.len(), cin), &dev)?)?;
         let w = Var::from_tensor(&Tensor::from_vec(wv.clone(), (27, cin, cout), &dev)?)?;
         let y = sparse_conv(x.as_tensor(), w.as_tensor(), &map)?;
@@ -417,13 +496,19 @@ mod tests {
 
         // loss = Σ y ⊙ g with fixed g: dL/dx and dL/dw against the dense
         // formula's analytic gradients (the dense conv is linear in both).
-        let gv: Vec<f64> = (0..level.len() * cout).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let gv: Vec<f64> = (0..level.len() * cout)
+            .map(|_| rng.random_range(-1.0..1.0))
+            .collect();
         let g = Tensor::from_vec(gv.clone(), (level.len(), cout), &dev)?;
         let grads = (y * g)?.sum_all()?.backward()?;
         let dx = to_vec::<f64>(grads.get(x.as_tensor()).unwrap())?;
         let dw = to_vec::<f64>(grads.get(w.as_tensor()).unwrap())?;
         let loss = |xv: &[f64], wv: &[f64]| -> f64 {
-            dense_submanifold(&level, xv, wv, 3, cin, cout).iter().zip(&gv).map(|(a, b)| a * b).sum()
+            dense_submanifold(&level, xv, wv, 3, cin, cout)
+                .iter()
+                .zip(&gv)
+                .map(|(a, b)| a * b)
+                .sum()
         };
         let eps = 1e-6;
         for idx in (0..xv.len()).step_by(7) {
@@ -451,8 +536,12 @@ mod tests {
         let (coarse, down) = downsample(&fine)?;
         let (cin, cout) = (2, 3);
         let dev = Device::Cpu;
-        let xv: Vec<f64> = (0..fine.len() * cin).map(|_| rng.random_range(-1.0..1.0)).collect();
-        let wv: Vec<f64> = (0..8 * cin * cout).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let xv: Vec<f64> = (0..fine.len() * cin)
+            .map(|_| rng.random_range(-1.0..1.0))
+            .collect();
+        let wv: Vec<f64> = (0..8 * cin * cout)
+            .map(|_| rng.random_range(-1.0..1.0))
+            .collect();
         let x = Tensor::from_vec(xv.clone(), (fine.len(), cin), &dev)?;
         let w = Tensor::from_vec(wv.clone(), (8, cin, cout), &dev)?;
         // Dense stride-2 kernel-2 convolution, read at the coarse sites.
@@ -471,7 +560,9 @@ mod tests {
         assert!(max_abs_diff(&to_vec::<f64>(&y)?, &expect) < 1e-12);
         // Transposed: each fine site receives its parent's features times W_k.
         let up = Arc::new(down.transposed());
-        let zv: Vec<f64> = (0..coarse.len() * cout).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let zv: Vec<f64> = (0..coarse.len() * cout)
+            .map(|_| rng.random_range(-1.0..1.0))
+            .collect();
         let z = Tensor::from_vec(zv.clone(), (coarse.len(), cout), &dev)?;
         let wt = Tensor::from_vec(wv.clone(), (8, cout, cin), &dev)?;
         let yu = to_vec::<f64>(&sparse_conv(&z, &wt, &up)?)?;
@@ -480,7 +571,9 @@ mod tests {
             let o = coarse.index[&pack_key(b, p)] as usize;
             let k = ((c[0] - 2 * p[0]) * 4 + (c[1] - 2 * p[1]) * 2 + (c[2] - 2 * p[2])) as usize;
             for ci in 0..cin {
-                let e: f64 = (0..cout).map(|co| zv[o * cout + co] * wv[(k * cout + co) * cin + ci]).sum();
+                let e: f64 = (0..cout)
+                    .map(|co| zv[o * cout + co] * wv[(k * cout + co) * cin + ci])
+                    .sum();
                 assert!((yu[i * cin + ci] - e).abs() < 1e-12);
             }
         }
@@ -497,7 +590,10 @@ mod tests {
         let w = Tensor::randn(0f64, 1.0, (27, 16, 24), &dev)?;
         let y64 = sparse_conv(&x, &w, &map)?;
         let y32 = sparse_conv(&x.to_dtype(DType::F32)?, &w.to_dtype(DType::F32)?, &map)?;
-        let diff = (y64 - y32.to_dtype(DType::F64)?)?.abs()?.max_all()?.to_scalar::<f64>()?;
+        let diff = (y64 - y32.to_dtype(DType::F64)?)?
+            .abs()?
+            .max_all()?
+            .to_scalar::<f64>()?;
         assert!(diff < 1e-4, "{diff}");
         Ok(())
     }

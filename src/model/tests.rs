@@ -1,0 +1,281 @@
+//! Whole-network tests on the `tiny` preset: batching, determinism, weight
+//! files, and a finite-difference check of the full training-mode forward.
+
+use candle_core::{DType, Device, Tensor};
+
+use super::synthetic::table_scene;
+use super::{Config, GraspNet, Inference, Mode, Variant};
+use crate::geometry::{Matrix3, Point3};
+
+/// An edit applied to the (name, tensor) list before a file is rewritten.
+type Edit<'a> = dyn Fn(&mut Vec<(String, Tensor)>) + 'a;
+
+fn clouds(n: usize) -> Vec<Vec<Point3>> {
+    (0..n)
+        .map(|i| table_scene(Config::tiny().num_points, 100 + i as u64))
+        .collect()
+}
+
+fn assert_same(a: &Inference, b: &Inference, tol: f32) {
+    assert_eq!(a.grasps.len(), b.grasps.len());
+    for (x, y) in a.grasps.iter().zip(&b.grasps) {
+        assert!(
+            (x.score - y.score).abs() <= tol,
+            "score {} vs {}",
+            x.score,
+            y.score
+        );
+        assert!((x.width - y.width).abs() <= tol);
+        assert_eq!(x.depth, y.depth);
+        assert!((x.rotation - y.rotation).norm() <= tol);
+        assert_eq!(x.translation, y.translation);
+    }
+    match (&a.occupancy, &b.occupancy) {
+        (Some(x), Some(y)) => {
+            assert_eq!(x.centres, y.centres);
+            for (p, q) in x.probability.iter().zip(&y.probability) {
+                assert!((p - q).abs() <= tol);
+            }
+        }
+        (None, None) => {}
+        _ => panic!("occupancy present in one result only"),
+    }
+}
+
+#[test]
+fn batch_of_four_equals_four_single_runs() -> anyhow::Result<()> {
+    for variant in [Variant::Full, Variant::NoOccupancy] {
+        let net = GraspNet::new(Config::tiny().with_variant(variant), 5)?;
+        let cs = clouds(4);
+        let refs: Vec<&[Point3]> = cs.iter().map(Vec::as_slice).collect();
+        let batched = net.infer(&refs, 7)?;
+        assert_eq!(batched.len(), 4);
+        for (i, c) in refs.iter().enumerate() {
+            let single = net.infer(&[c], 7)?;
+            assert_same(&batched[i], &single[0], 1e-4);
+            assert_eq!(single[0].grasps.len(), net.config().num_grasp_points);
+            assert_eq!(single[0].occupancy.is_some(), variant == Variant::Full);
+        }
+    }
+    Ok(())
+}
+
+#[test]
+fn inference_is_deterministic_and_seed_dependent() -> anyhow::Result<()> {
+    let net = GraspNet::new(Config::tiny(), 1)?;
+    let c = &clouds(1)[0];
+    let a = net.infer(&[c], 3)?;
+    let b = net.infer(&[c], 3)?;
+    assert_same(&a[0], &b[0], 0.0);
+    // Same weights seed → same network; another seed → other weights.
+    let again = GraspNet::new(Config::tiny(), 1)?;
+    assert_same(&again.infer(&[c], 3)?[0], &a[0], 0.0);
+    let other = GraspNet::new(Config::tiny(), 2)?;
+    assert_ne!(
+        other.infer(&[c], 3)?[0].grasps[0].score,
+        a[0].grasps[0].score
+    );
+    Ok(())
+}
+
+#[test]
+fn empty_or_bad_clouds_are_errors_not_panics() -> anyhow::Result<()> {
+    let net = GraspNet::new(Config::tiny(), 1)?;
+    assert!(net.infer(&[], 0).is_err());
+    assert!(net.infer(&[&[]], 0).is_err());
+    assert!(net.infer(&[&[Point3::new(f32::NAN, 0.0, 0.0)]], 0).is_err());
+    // A single point: fewer points than grasp points, nothing graspable.
+    let out = net.infer(&[&[Point3::new(0.0, 0.0, 0.5)]], 0)?;
+    assert_eq!(out[0].grasps.len(), net.config().num_grasp_points);
+    Ok(())
+}
+
+#[test]
+fn weights_round_trip_and_mismatches_name_the_tensor() -> anyhow::Result<()> {
+    let dir = std::env::temp_dir().join(format!("occugrasp-model-test-{}", std::process::id()));
+    std::fs::create_dir_all(&dir)?;
+    let path = dir.join("tiny.safetensors");
+    let net = GraspNet::new(Config::tiny(), 9)?;
+    net.save(&path)?;
+    let loaded = GraspNet::load(&path)?;
+    assert_eq!(loaded.config(), net.config());
+    let c = &clouds(1)[0];
+    assert_same(&net.infer(&[c], 1)?[0], &loaded.infer(&[c], 1)?[0], 0.0);
+
+    // Rewrite the file with edits: f16 storage loads; a reshaped, missing or
+    // extra tensor fails with its name.
+    let bytes = std::fs::read(&path)?;
+    let (_, meta) = safetensors::SafeTensors::read_metadata(&bytes)?;
+    let meta = meta.metadata().clone();
+    let write = |edit: &Edit<'_>, name: &str| -> anyhow::Result<std::path::PathBuf> {
+        let mut tensors: Vec<(String, Tensor)> = net
+            .vars()
+            .iter()
+            .map(|(n, v)| (n.clone(), v.as_tensor().clone()))
+            .collect();
+        edit(&mut tensors);
+        let p = dir.join(name);
+        safetensors::serialize_to_file(tensors, meta.clone(), &p)?;
+        Ok(p)
+    };
+    let half = write(
+        &|t| {
+            t.iter_mut()
+                .for_each(|(_, x)| *x = x.to_dtype(DType::F16).unwrap())
+        },
+        "f16.safetensors",
+    )?;
+    let from_half = GraspNet::load(&half)?;
+    let (a, b) = (&net.infer(&[c], 1)?[0], &from_half.infer(&[c], 1)?[0]);
+    assert_eq!(a.grasps.len(), b.grasps.len());
+
+    let target = "backbone.enc2.block.conv1.weight";
+    let reshaped = write(
+        &|t| {
+            let e = t.iter_mut().find(|(n, _)| n == target).unwrap();
+            e.1 = Tensor::zeros((2, 2), DType::F32, &Device::Cpu).unwrap();
+        },
+        "reshaped.safetensors",
+    )?;
+    let err = format!("{:#}", GraspNet::load(&reshaped).unwrap_err());
+    assert!(err.contains(target) && err.contains("shape"), "{err}");
+    let missing = write(
+        &|t| t.retain(|(n, _)| n != "grasp.1.bias"),
+        "missing.safetensors",
+    )?;
+    let err = format!("{:#}", GraspNet::load(&missing).unwrap_err());
+    assert!(err.contains("missing tensor `grasp.1.bias`"), "{err}");
+    let extra = write(
+        &|t| {
+            t.push((
+                "zzz.extra".into(),
+                Tensor::zeros(3, DType::F32, &Device::Cpu).unwrap(),
+            ))
+        },
+        "extra.safetensors",
+    )?;
+    let err = format!("{:#}", GraspNet::load(&extra).unwrap_err());
+    assert!(err.contains("unexpected tensor `zzz.extra`"), "{err}");
+    let ints = write(
+        &|t| {
+            let e = t.iter_mut().find(|(n, _)| n == target).unwrap();
+            e.1 = e.1.to_dtype(DType::U32).unwrap();
+        },
+        "ints.safetensors",
+    )?;
+    let err = format!("{:#}", GraspNet::load(&ints).unwrap_err());
+    assert!(err.contains(target) && err.contains("dtype"), "{err}");
+    std::fs::remove_dir_all(&dir)?;
+    Ok(())
+}
+
+/// Loss = Σ of every training output weighted by fixed pseudo-random tensors,
+/// through stage 1 and stage 2 in training mode.
+fn training_loss(net: &GraspNet, cloud: &[Point3], weights_seed: u64) -> anyhow::Result<Tensor> {
+    let s1 = net.forward_stage1(&[cloud], 4, Mode::Train)?;
+    let rotations: Vec<Matrix3> = {
+        let views = super::approach::fibonacci_views(net.config().num_views);
+        let best = s1
+            .view_scores
+            .argmax(candle_core::D::Minus1)?
+            .to_vec1::<u32>()?;
+        best.iter()
+            .map(|&v| super::approach::rotation_from_approach(&-views[v as usize], 0.0))
+            .collect()
+    };
+    let region = net.local_region(&s1.grasp_points[0], &rotations);
+    let s2 = net.forward_stage2(&[cloud], &s1, &rotations, &[region], Some(&rotations))?;
+    let mut terms = vec![
+        s1.objectness.clone(),
+        s1.graspness.clone(),
+        s1.view_scores.clone(),
+    ];
+    terms.push(s2.occupancy_logits.clone().unwrap());
+    terms.push(s2.refined_view_scores.clone().unwrap());
+    terms.push(s2.grasp_scores.clone());
+    terms.push(s2.grasp_widths.clone());
+    let mut loss = Tensor::zeros((), DType::F64, &Device::Cpu)?;
+    for (i, t) in terms.iter().enumerate() {
+        // Fixed weights derived from the position (no RNG needed).
+        let n = t.elem_count();
+        let det: Vec<f64> = (0..n)
+            .map(|j| {
+                ((j * 7919 + i * 104_729) as u64 + weights_seed).rem_euclid(1000) as f64 / 500.0
+                    - 1.0
+            })
+            .collect();
+        let w = Tensor::from_vec(det, t.shape(), &Device::Cpu)?;
+        loss = (loss + (t * w)?.sum_all()?)?;
+    }
+    Ok(loss)
+}
+
+#[test]
+fn full_training_forward_gradients_match_finite_differences() -> anyhow::Result<()> {
+    let net = GraspNet::new_with_dtype(Config::tiny(), 3, DType::F64)?;
+    let cloud = table_scene(Config::tiny().num_points, 42);
+    let loss = training_loss(&net, &cloud, 1)?;
+    let grads = loss.backward()?;
+    let probes = [
+        "backbone.stem.weight",
+        "backbone.enc3.block.conv2.weight",
+        "backbone.dec1.block.conv1.weight",
+        "backbone.head.weight",
+        "view.hidden.weight",
+        "triplane.encoder0.stem.weight",
+        "triplane.encoder2.block1.conv2.weight",
+        "triplane.fuse_global.1.weight",
+        "occupancy.position.0.weight",
+        "occupancy.decoder.0.weight",
+        "shape.sa1.0.weight",
+        "shape.sa4.0.weight",
+        "refine.0.weight",
+        "grasp.1.bias",
+    ];
+    let eps = 1e-7;
+    let mut checked = 0;
+    let mut failures = Vec::new();
+    for name in probes {
+        let var = net
+            .vars()
+            .get(name)
+            .unwrap_or_else(|| panic!("no parameter {name}"));
+        let g = grads
+            .get(var.as_tensor())
+            .unwrap_or_else(|| panic!("no gradient for {name}"));
+        let gv = g.flatten_all()?.to_vec1::<f64>()?;
+        let base = var.as_tensor().flatten_all()?.to_vec1::<f64>()?;
+        // The element with the largest gradient and two fixed ones.
+        let largest = gv
+            .iter()
+            .enumerate()
+            .max_by(|a, b| a.1.abs().total_cmp(&b.1.abs()))
+            .map(|(i, _)| i)
+            .unwrap();
+        for idx in [largest, 0, base.len() / 2] {
+            let eval = |delta: f64| -> anyhow::Result<f64> {
+                let mut v = base.clone();
+                v[idx] += delta;
+                var.set(&Tensor::from_vec(v, var.as_tensor().shape(), &Device::Cpu)?)?;
+                Ok(training_loss(&net, &cloud, 1)?.to_scalar::<f64>()?)
+            };
+            let fd = (eval(eps)? - eval(-eps)?) / (2.0 * eps);
+            var.set(&Tensor::from_vec(
+                base.clone(),
+                var.as_tensor().shape(),
+                &Device::Cpu,
+            )?)?;
+            let tol = 1e-4 * (1.0 + gv[idx].abs());
+            if (fd - gv[idx]).abs() > tol {
+                failures.push(format!(
+                    "{name}[{idx}]: finite difference {fd} vs backward {}",
+                    gv[idx]
+                ));
+            }
+            checked += 1;
+        }
+    }
+    assert_eq!(checked, probes.len() * 3);
+    assert!(failures.is_empty(), "{}", failures.join("\n"));
+    Ok(())
+}
