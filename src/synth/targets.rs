@@ -24,7 +24,7 @@ use crate::grasp::views::{
     NUM_ANGLES, NUM_DEPTHS, NUM_VIEWS, angle_bin, depth_bin, rotation_from_approach, template_views,
 };
 use crate::synth::collide::{GripperPose, SceneCollider};
-use crate::synth::interim::{GRASPS_PER_POINT, ObjectLabels};
+use crate::synth::labels::{GRASPS_PER_POINT, ObjectLabels};
 use crate::synth::scene::Scene;
 use rayon::prelude::*;
 use std::sync::Arc;
@@ -41,6 +41,8 @@ pub const GRASPS_PER_VIEW: usize = NUM_ANGLES * NUM_DEPTHS;
 pub struct SceneLabels {
     /// Per scene object (same order as `Scene::objects`).
     pub objects: Vec<ObjectSceneLabels>,
+    /// Raw point graspness g_k of every label point (spec §3.4), per object.
+    graspness: Vec<Vec<f32>>,
 }
 
 /// One object's labels inside a scene.
@@ -71,6 +73,33 @@ impl ObjectSceneLabels {
 }
 
 impl SceneLabels {
+    /// Joins objects' labels and collision masks; precomputes point graspness.
+    pub fn new(objects: Vec<ObjectSceneLabels>) -> Self {
+        let graspness = objects
+            .par_iter()
+            .map(|o| {
+                (0..o.num_points())
+                    .map(|p| {
+                        let base = p * GRASPS_PER_POINT;
+                        let good = (base..base + GRASPS_PER_POINT)
+                            .filter(|&g| {
+                                let mu = o.mu(g);
+                                mu > 0 && mu <= POINT_GRASPNESS_MU
+                            })
+                            .count();
+                        good as f32 / GRASPS_PER_POINT as f32
+                    })
+                    .collect()
+            })
+            .collect();
+        Self { objects, graspness }
+    }
+
+    /// Raw point graspness of label point `point` of scene object `object`.
+    pub fn label_graspness(&self, object: usize, point: usize) -> f32 {
+        self.graspness[object][point]
+    }
+
     /// Computes the scene collision masks: every label-positive grasp of every
     /// object, gripper model (b) against the other objects and the table.
     /// `labels[k]` are the labels of `scene.objects[k]`.
@@ -119,7 +148,7 @@ impl SceneLabels {
                 ObjectSceneLabels { labels, collision }
             })
             .collect();
-        Self { objects }
+        Self::new(objects)
     }
 }
 
@@ -156,6 +185,8 @@ pub struct ViewTargets<'a> {
     view_map: Vec<Vec<u16>>,
     /// Per object: camera-frame rotation of the object.
     camera_from_object: Vec<Isometry3>,
+    /// Per object: bounding sphere (centre, radius) of its label points.
+    spheres: Vec<(Point3, f32)>,
 }
 
 impl<'a> ViewTargets<'a> {
@@ -163,7 +194,7 @@ impl<'a> ViewTargets<'a> {
     pub fn new(scene: &'a Scene, labels: &'a SceneLabels, table_from_camera: &Isometry3) -> Self {
         let views = template_views();
         let camera_from_table = table_from_camera.inverse();
-        let mut points = Vec::new();
+        let mut points: Vec<Vec<Point3>> = Vec::new();
         let mut view_map = Vec::new();
         let mut camera_from_object = Vec::new();
         for (object, object_labels) in scene.objects.iter().zip(&labels.objects) {
@@ -194,6 +225,16 @@ impl<'a> ViewTargets<'a> {
             );
             camera_from_object.push(pose);
         }
+        let spheres = points
+            .iter()
+            .map(|ps| {
+                let n = ps.len().max(1) as f32;
+                let sum = ps.iter().fold(Point3::origin().coords, |a, p| a + p.coords);
+                let c = Point3::from(sum / n);
+                let r = ps.iter().map(|p| (p - c).norm()).fold(0.0f32, f32::max);
+                (c, r)
+            })
+            .collect();
         Self {
             scene,
             labels,
@@ -201,39 +242,33 @@ impl<'a> ViewTargets<'a> {
             points,
             view_map,
             camera_from_object,
+            spheres,
         }
     }
 
-    /// Raw point graspness g_k of every label point (object-major), spec §3.4.
-    fn label_graspness(&self) -> Vec<Vec<f32>> {
-        self.labels
-            .objects
-            .iter()
-            .map(|o| {
-                (0..o.num_points())
-                    .map(|p| {
-                        let base = p * GRASPS_PER_POINT;
-                        let good = (0..GRASPS_PER_POINT)
-                            .filter(|&g| {
-                                let mu = o.mu(base + g);
-                                mu > 0 && mu <= POINT_GRASPNESS_MU
-                            })
-                            .count();
-                        good as f32 / GRASPS_PER_POINT as f32
-                    })
-                    .collect()
-            })
-            .collect()
-    }
-
     /// Nearest label point of each camera-frame point (no cut-off).
+    ///
+    /// Objects are visited in order of the lower bound `|q − c| − r` of their
+    /// label points' bounding sphere and skipped once that bound exceeds the
+    /// best distance, so far-away table points cost one pass over a few
+    /// objects rather than a search through empty space.
     pub fn assign_seeds(&self, seeds: &[Point3]) -> Vec<Option<SeedLabel>> {
         seeds
             .par_iter()
             .map(|s| {
+                let mut order: Vec<(f32, usize)> = self
+                    .spheres
+                    .iter()
+                    .enumerate()
+                    .map(|(o, (c, r))| (((s - c).norm() - r).max(0.0), o))
+                    .collect();
+                order.sort_by(|a, b| a.0.total_cmp(&b.0));
                 let mut best: Option<SeedLabel> = None;
-                for (object, points) in self.points.iter().enumerate() {
-                    for (point, p) in points.iter().enumerate() {
+                for (bound, object) in order {
+                    if best.is_some_and(|b| bound * bound > b.distance) {
+                        break;
+                    }
+                    for (point, p) in self.points[object].iter().enumerate() {
                         let d = (p - s).norm_squared();
                         if best.is_none_or(|b| d < b.distance) {
                             best = Some(SeedLabel {
@@ -256,11 +291,10 @@ impl<'a> ViewTargets<'a> {
     /// nearest label point, min-max normalised over these points (all zero
     /// when the range is zero or there are no labels).
     pub fn point_graspness(&self, points: &[Point3]) -> Vec<f32> {
-        let g = self.label_graspness();
         let raw: Vec<f32> = self
             .assign_seeds(points)
             .iter()
-            .map(|s| s.map_or(0.0, |s| g[s.object][s.point]))
+            .map(|s| s.map_or(0.0, |s| self.labels.label_graspness(s.object, s.point)))
             .collect();
         let lo = raw.iter().copied().fold(f32::INFINITY, f32::min);
         let hi = raw.iter().copied().fold(f32::NEG_INFINITY, f32::max);
@@ -343,7 +377,6 @@ impl<'a> ViewTargets<'a> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::synth::interim::GRASPS_PER_POINT;
     use crate::synth::render::look_at;
     use parry3d::shape::SharedShape;
 
@@ -360,6 +393,7 @@ mod tests {
         mu[7 * GRASPS_PER_VIEW..8 * GRASPS_PER_VIEW].fill(3);
         let labels = Arc::new(ObjectLabels {
             points: vec![Point3::new(0.0, 0.0, 0.02), Point3::new(0.02, 0.0, 0.0)],
+            normals: vec![crate::geometry::Vector3::z(), crate::geometry::Vector3::x()],
             mu,
             width: vec![0.05; n],
             self_collision: vec![false; n],
@@ -367,9 +401,7 @@ mod tests {
         let collision = vec![0u8; n / 8];
         (
             scene,
-            SceneLabels {
-                objects: vec![ObjectSceneLabels { labels, collision }],
-            },
+            SceneLabels::new(vec![ObjectSceneLabels { labels, collision }]),
         )
     }
 
