@@ -1,7 +1,13 @@
 //! Training samples from the benchmark files: every view of every scene of
-//! the training directories, loaded, cropped and sampled exactly as the
-//! service preprocesses a request ([`crate::geometry::workspace::preprocess`],
-//! table-plane crop), labelled per point, and augmented (GSNet §2.10).
+//! the training directories, loaded, sampled to the preset's point count,
+//! labelled per point, and augmented (GSNet §2.10).
+//!
+//! The stored cloud is already GSNet's workspace crop (object box + 2 cm,
+//! spec §2.1), so sampling is the only preprocessing left: N points without
+//! replacement, padded with random duplicates when fewer exist (spec §2.1
+//! step 3). The service's table-plane crop (`geometry::workspace`) selects
+//! the same box on such clouds; once it is on main, training and validation
+//! call it instead of [`sample_indices`], so both crop through one function.
 //!
 //! Samples are built on the loader thread; the scene (exact shapes, labels
 //! and collision masks) travels with the sample because the seed targets can
@@ -16,9 +22,10 @@ use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 
 use super::augment::Augmentation;
-use crate::geometry::workspace::{CropMode, preprocess};
 use crate::geometry::{Isometry3, Point3};
-use crate::synth::dataset::{LoadedScene, Manifest, ObjectSource, load_scene, load_view, read_manifest};
+use crate::synth::dataset::{
+    LoadedScene, Manifest, ObjectSource, load_scene, load_view, read_manifest,
+};
 use crate::synth::library::{LibrarySource, SplitArg};
 
 /// Fewest valid points a training view must keep after the crop.
@@ -34,7 +41,12 @@ pub struct SplitData {
 impl SplitData {
     /// Opens `dir` and rebuilds its object library (`objects` objects from
     /// `library_seed`, labels from `cache`), checking it matches the manifest.
-    pub fn open(dir: &Path, objects: usize, library_seed: u64, cache: &Path) -> anyhow::Result<Self> {
+    pub fn open(
+        dir: &Path,
+        objects: usize,
+        library_seed: u64,
+        cache: &Path,
+    ) -> anyhow::Result<Self> {
         let manifest = read_manifest(dir)?;
         let split = SplitArg::from_str(&manifest.split).map_err(anyhow::Error::msg)?;
         let source = LibrarySource::new(split.split(), objects, library_seed, cache)?;
@@ -44,7 +56,11 @@ impl SplitData {
             "{}: made from another object library (check --objects / --library-seed)",
             dir.display()
         );
-        Ok(Self { dir: dir.to_path_buf(), manifest, source: Arc::new(source) })
+        Ok(Self {
+            dir: dir.to_path_buf(),
+            manifest,
+            source: Arc::new(source),
+        })
     }
 }
 
@@ -79,7 +95,11 @@ impl TrainSet {
                 entries.extend((0..split.manifest.views).map(|view| (d, scene, view)));
             }
         }
-        Self { splits, entries, num_points }
+        Self {
+            splits,
+            entries,
+            num_points,
+        }
     }
 
     pub fn len(&self) -> usize {
@@ -92,18 +112,40 @@ impl TrainSet {
 
     /// Builds sample `index` with the step's RNG: crop + sample with a seed
     /// from `rng`, then the augmentation drawn from `rng`.
-    pub fn prepare(&self, index: usize, rng: &mut ChaCha8Rng, augment: bool) -> anyhow::Result<TrainSample> {
-        let &(d, scene_index, view_index) = self.entries.get(index).context("sample index out of range")?;
+    pub fn prepare(
+        &self,
+        index: usize,
+        rng: &mut ChaCha8Rng,
+        augment: bool,
+    ) -> anyhow::Result<TrainSample> {
+        let &(d, scene_index, view_index) = self
+            .entries
+            .get(index)
+            .context("sample index out of range")?;
         let split = &self.splits[d];
         let scene = load_scene(&split.dir, scene_index, split.source.as_ref())?;
         let view = load_view(&split.dir, scene_index, view_index)?;
-        let crop_seed: u64 = rng.random();
-        let pre = preprocess(&view.cloud.points, CropMode::Table, self.num_points, MIN_POINTS, crop_seed)
-            .with_context(|| format!("{} scene {scene_index} view {view_index}", split.dir.display()))?;
-        let augmentation = if augment { Augmentation::sample(rng) } else { Augmentation::identity() };
-        let points = pre.points.iter().map(|p| augmentation.apply(p)).collect();
-        let objectness = pre.source_index.iter().map(|&i| u32::from(view.cloud.ids[i] > 0)).collect();
-        let graspness = pre.source_index.iter().map(|&i| view.point_graspness[i]).collect();
+        let available = view.cloud.points.len();
+        anyhow::ensure!(
+            available >= MIN_POINTS,
+            "{} scene {scene_index} view {view_index}: {available} points, at least {MIN_POINTS} needed",
+            split.dir.display()
+        );
+        let chosen = sample_indices(available, self.num_points, rng);
+        let augmentation = if augment {
+            Augmentation::sample(rng)
+        } else {
+            Augmentation::identity()
+        };
+        let points = chosen
+            .iter()
+            .map(|&i| augmentation.apply(&view.cloud.points[i]))
+            .collect();
+        let objectness = chosen
+            .iter()
+            .map(|&i| u32::from(view.cloud.ids[i] > 0))
+            .collect();
+        let graspness = chosen.iter().map(|&i| view.point_graspness[i]).collect();
         Ok(TrainSample {
             scene,
             table_from_camera: view.table_from_camera,
@@ -113,5 +155,38 @@ impl TrainSet {
             augmentation,
             model_seed: rng.random(),
         })
+    }
+}
+
+/// `wanted` indices into `0..available`: distinct when possible, otherwise
+/// all of them followed by random duplicates (GSNet's sampling, spec §2.1).
+pub fn sample_indices(available: usize, wanted: usize, rng: &mut impl Rng) -> Vec<usize> {
+    if available == 0 {
+        return Vec::new();
+    }
+    if available >= wanted {
+        return rand::seq::index::sample(rng, available, wanted).into_vec();
+    }
+    let mut out: Vec<usize> = (0..available).collect();
+    out.extend((available..wanted).map(|_| rng.random_range(0..available)));
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::SeedableRng;
+
+    #[test]
+    fn sampling_is_distinct_when_possible_and_pads_otherwise() {
+        let mut rng = ChaCha8Rng::seed_from_u64(1);
+        let mut a = sample_indices(100, 40, &mut rng);
+        a.sort();
+        a.dedup();
+        assert_eq!(a.len(), 40);
+        let b = sample_indices(5, 9, &mut rng);
+        assert_eq!(&b[..5], &[0, 1, 2, 3, 4]);
+        assert!(b.iter().all(|&i| i < 5));
+        assert!(sample_indices(0, 3, &mut rng).is_empty());
     }
 }

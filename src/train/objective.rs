@@ -26,7 +26,9 @@ use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 
 use super::data::TrainSample;
-use super::loss::{LossParts, bce_with_logits, cross_entropy, grasp_targets, masked_mean, smooth_l1};
+use super::loss::{
+    LossParts, bce_with_logits, cross_entropy, grasp_targets, masked_mean, smooth_l1,
+};
 use super::trainer::Objective;
 use crate::geometry::{Matrix3, Point3, Vector3};
 use crate::grasp::MAX_WIDTH;
@@ -48,18 +50,33 @@ pub struct GraspObjective {
 impl GraspObjective {
     pub fn new(net: GraspNet, max_queries: usize) -> Self {
         let views = template_views().to_vec();
-        Self { net, max_queries, views }
+        Self {
+            net,
+            max_queries,
+            views,
+        }
     }
 }
 
 /// Index drawn from weights ∝ (s − min)/(max − min + 1e-8) (GSNet's view
 /// sampling); the argmax when every weight is zero.
 pub fn sample_view(scores: &[f32], rng: &mut impl Rng) -> usize {
-    let (lo, hi) = scores.iter().fold((f32::INFINITY, f32::NEG_INFINITY), |(lo, hi), &s| (lo.min(s), hi.max(s)));
-    let weights: Vec<f32> = scores.iter().map(|&s| (s - lo) / (hi - lo + 1e-8)).collect();
+    let (lo, hi) = scores
+        .iter()
+        .fold((f32::INFINITY, f32::NEG_INFINITY), |(lo, hi), &s| {
+            (lo.min(s), hi.max(s))
+        });
+    let weights: Vec<f32> = scores
+        .iter()
+        .map(|&s| (s - lo) / (hi - lo + 1e-8))
+        .collect();
     let total: f32 = weights.iter().sum();
-    if !(total > 0.0) {
-        return scores.iter().enumerate().max_by(|a, b| a.1.total_cmp(b.1).then(b.0.cmp(&a.0))).map_or(0, |(i, _)| i);
+    if total.is_nan() || total <= 0.0 {
+        return scores
+            .iter()
+            .enumerate()
+            .max_by(|a, b| a.1.total_cmp(b.1).then(b.0.cmp(&a.0)))
+            .map_or(0, |(i, _)| i);
     }
     let mut pick = rng.random_range(0.0..total);
     for (i, w) in weights.iter().enumerate() {
@@ -142,8 +159,11 @@ impl GraspObjective {
             centres = picked.iter().map(|i| centres[i]).collect();
         }
         let queries = QueryVoxels::from_centres(&centres, self.net.config().query_voxel_size);
-        let occupied =
-            queries.centres.iter().map(|c| f32::from(targets.occupied(&sample.augmentation.to_original(c)))).collect();
+        let occupied = queries
+            .centres
+            .iter()
+            .map(|c| f32::from(targets.occupied(&sample.augmentation.to_original(c))))
+            .collect();
         (queries, occupied)
     }
 }
@@ -159,16 +179,25 @@ impl Objective for GraspObjective {
         let cpu = Device::Cpu;
         let n = sample.points.len();
         let clouds = [sample.points.as_slice()];
-        let s1 = self.net.forward_stage1(&clouds, sample.model_seed, Mode::Train)?;
+        let s1 = self
+            .net
+            .forward_stage1(&clouds, sample.model_seed, Mode::Train)?;
 
         let labels = Tensor::from_slice(&sample.objectness, n, &cpu)?;
         let objectness = cross_entropy(&s1.objectness, &labels)?;
         let on_object: Vec<f32> = sample.objectness.iter().map(|&o| o as f32).collect();
         let on_object = Tensor::from_vec(on_object, n, &cpu)?;
         let graspness_target = Tensor::from_slice(&sample.graspness, n, &cpu)?;
-        let graspness = masked_mean(&smooth_l1(&s1.graspness, &graspness_target, 1.0)?, &on_object)?;
+        let graspness = masked_mean(
+            &smooth_l1(&s1.graspness, &graspness_target, 1.0)?,
+            &on_object,
+        )?;
 
-        let targets = ViewTargets::new(&sample.scene.scene, &sample.scene.labels, &sample.table_from_camera);
+        let targets = ViewTargets::new(
+            &sample.scene.scene,
+            &sample.scene.labels,
+            &sample.table_from_camera,
+        );
         let seeds = &s1.grasp_points[0];
         let m = seeds.len();
         let scores = s1.view_scores.to_dtype(DType::F32)?.to_vec2::<f32>()?;
@@ -184,7 +213,9 @@ impl Objective for GraspObjective {
             }
             Variant::NoOccupancy => (Vec::new(), Vec::new()),
         };
-        let s2 = self.net.forward_stage2(&clouds, &s1, &st.rotations, &queries, Some(&st.rotations))?;
+        let s2 =
+            self.net
+                .forward_stage2(&clouds, &s1, &st.rotations, &queries, Some(&st.rotations))?;
         let occupancy = match &s2.occupancy_logits {
             Some(logits) => {
                 let target = Tensor::from_vec(occupied, logits.dims1()?, &cpu)?;
@@ -202,8 +233,19 @@ impl Objective for GraspObjective {
         let width_target = Tensor::from_vec(gt.width, shape, &cpu)?;
         let width_mask = Tensor::from_vec(gt.width_mask, shape, &cpu)?;
         let score = smooth_l1(&s2.grasp_scores, &score_target, 1.0)?.mean_all()?;
-        let width = masked_mean(&smooth_l1(&s2.grasp_widths, &width_target, 1.0)?, &width_mask)?;
-        Ok(LossParts { occupancy, objectness, graspness, view, view_refined, score, width })
+        let width = masked_mean(
+            &smooth_l1(&s2.grasp_widths, &width_target, 1.0)?,
+            &width_mask,
+        )?;
+        Ok(LossParts {
+            occupancy,
+            objectness,
+            graspness,
+            view,
+            view_refined,
+            score,
+            width,
+        })
     }
 }
 
@@ -213,7 +255,7 @@ mod tests {
     use crate::geometry::Isometry3;
     use crate::model::Config;
     use crate::synth::dataset::{LoadedScene, SceneMeta};
-    use crate::synth::interim::{GRASPS_PER_POINT, ObjectLabels};
+    use crate::synth::labels::{GRASPS_PER_POINT, ObjectLabels};
     use crate::synth::render::look_at;
     use crate::synth::scene::Scene;
     use crate::synth::targets::{ObjectSceneLabels, SceneLabels};
@@ -230,13 +272,38 @@ mod tests {
         let pose = Isometry3::translation(0.0, 0.0, 0.02);
         let scene = Scene::from_poses(vec![(0, SharedShape::cuboid(0.02, 0.02, 0.02), pose)]);
         let mut rng = ChaCha8Rng::seed_from_u64(4);
-        let label_points: Vec<Point3> =
-            (0..9).map(|i| Point3::new(-0.015 + 0.015 * (i % 3) as f32, -0.015 + 0.015 * (i / 3) as f32, 0.02)).collect();
+        let label_points: Vec<Point3> = (0..9)
+            .map(|i| {
+                Point3::new(
+                    -0.015 + 0.015 * (i % 3) as f32,
+                    -0.015 + 0.015 * (i / 3) as f32,
+                    0.02,
+                )
+            })
+            .collect();
         let n = label_points.len() * GRASPS_PER_POINT;
-        let mu: Vec<u8> = (0..n).map(|_| if rng.random_bool(0.3) { rng.random_range(1..=10) } else { 0 }).collect();
+        let mu: Vec<u8> = (0..n)
+            .map(|_| {
+                if rng.random_bool(0.3) {
+                    rng.random_range(1..=10)
+                } else {
+                    0
+                }
+            })
+            .collect();
         let width = (0..n).map(|_| rng.random_range(0.02..0.06)).collect();
-        let labels = Arc::new(ObjectLabels { points: label_points, mu, width, self_collision: vec![false; n] });
-        let labels = SceneLabels { objects: vec![ObjectSceneLabels { labels, collision: vec![0u8; n / 8] }] };
+        let normals = vec![Vector3::z(); label_points.len()];
+        let labels = Arc::new(ObjectLabels {
+            points: label_points,
+            normals,
+            mu,
+            width,
+            self_collision: vec![false; n],
+        });
+        let labels = SceneLabels::new(vec![ObjectSceneLabels {
+            labels,
+            collision: vec![0u8; n / 8],
+        }]);
         let table_from_camera = look_at(&Point3::new(0.05, 0.0, 0.5), &Point3::origin());
         let camera_from_table = table_from_camera.inverse();
         let (mut points, mut objectness, mut graspness) = (Vec::new(), Vec::new(), Vec::new());
@@ -250,9 +317,17 @@ mod tests {
                 graspness.push(if on_cube { 0.8 } else { 0.0 });
             }
         }
-        let meta = SceneMeta { index: 0, objects: Vec::new(), cameras: Vec::new() };
+        let meta = SceneMeta {
+            index: 0,
+            objects: Vec::new(),
+            cameras: Vec::new(),
+        };
         TrainSample {
-            scene: LoadedScene { meta, scene, labels },
+            scene: LoadedScene {
+                meta,
+                scene,
+                labels,
+            },
             table_from_camera,
             points,
             objectness,
@@ -262,7 +337,11 @@ mod tests {
         }
     }
 
-    fn total(objective: &mut GraspObjective, sample: &TrainSample, rng: &mut ChaCha8Rng) -> (f32, LossParts) {
+    fn total(
+        objective: &mut GraspObjective,
+        sample: &TrainSample,
+        rng: &mut ChaCha8Rng,
+    ) -> (f32, LossParts) {
         let parts = objective.loss(sample, rng).unwrap();
         let total = parts.total(&LossWeights::default()).unwrap();
         (total.to_scalar::<f32>().unwrap(), parts)
@@ -280,8 +359,13 @@ mod tests {
                 assert!(total.is_finite() && total > 0.0, "{variant}: total {total}");
                 assert_eq!(parts.occupancy.is_some(), variant == Variant::Full);
                 assert_eq!(parts.view_refined.is_some(), variant == Variant::Full);
-                let values = parts.values(&Tensor::new(total, &Device::Cpu).unwrap()).unwrap();
-                assert!(values.to_array().iter().all(|v| v.is_finite()), "{variant}: {values:?}");
+                let values = parts
+                    .values(&Tensor::new(total, &Device::Cpu).unwrap())
+                    .unwrap();
+                assert!(
+                    values.to_array().iter().all(|v| v.is_finite()),
+                    "{variant}: {values:?}"
+                );
             }
         }
     }
@@ -290,7 +374,14 @@ mod tests {
     fn a_few_adam_steps_on_one_view_reduce_the_loss() {
         let net = GraspNet::new(Config::tiny(), 3).unwrap();
         let mut objective = GraspObjective::new(net, 500);
-        let mut adam = Adam::new(&objective.vars(), AdamParams { lr: 3e-3, ..AdamParams::default() }).unwrap();
+        let mut adam = Adam::new(
+            &objective.vars(),
+            AdamParams {
+                lr: 3e-3,
+                ..AdamParams::default()
+            },
+        )
+        .unwrap();
         let sample = cube_sample(Augmentation::identity());
         let mut rng = ChaCha8Rng::seed_from_u64(5);
         let (first, _) = total(&mut objective, &sample, &mut rng);
@@ -316,6 +407,10 @@ mod tests {
         assert_eq!(counts[0], 0);
         let ratio = counts[2] as f64 / counts[1] as f64;
         assert!((2.6..3.4).contains(&ratio), "{counts:?}");
-        assert_eq!(sample_view(&[0.5, 0.5], &mut rng), 0, "flat scores fall back to the argmax");
+        assert_eq!(
+            sample_view(&[0.5, 0.5], &mut rng),
+            0,
+            "flat scores fall back to the argmax"
+        );
     }
 }

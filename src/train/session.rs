@@ -15,21 +15,23 @@ use anyhow::Context;
 use candle_core::DType;
 
 use super::adam::AdamParams;
-use super::data::{SplitData, TrainSet};
+use super::data::{SplitData, TrainSet, sample_indices};
 use super::loss::LossWeights;
 use super::objective::GraspObjective;
 use super::trainer::{Figures, LoopSettings, Summary, train};
 use crate::cli::train::Options;
 use crate::eval::planners::{GraspSource, ViewInput};
 use crate::eval::run::evaluate_dataset;
-use crate::geometry::workspace::{CropMode, preprocess};
+use crate::geometry::Point3;
 use crate::model::{Config, GraspNet, Inference, Variant};
+use rand::SeedableRng;
 
 /// Checkpoint file name inside a run directory.
 pub const CHECKPOINT: &str = "last.safetensors";
 
-/// The model as a grasp source for the evaluator: the service's
-/// preprocessing (table crop, seeded sampling) then inference.
+/// The model as a grasp source for the evaluator: the view's (already
+/// cropped) cloud sampled to the preset's point count with a fixed seed, then
+/// inference.
 pub struct ModelPlanner<'a> {
     pub net: &'a GraspNet,
     pub seed: u64,
@@ -37,13 +39,27 @@ pub struct ModelPlanner<'a> {
 
 impl GraspSource for ModelPlanner<'_> {
     fn name(&self) -> String {
-        format!("model ({} {})", self.net.config().preset, self.net.config().variant)
+        format!(
+            "model ({} {})",
+            self.net.config().preset,
+            self.net.config().variant
+        )
     }
 
     fn plan(&mut self, view: &ViewInput) -> anyhow::Result<Inference> {
         let n = self.net.config().num_points;
-        let pre = preprocess(&view.cloud.points, CropMode::Table, n, 1, self.seed)?;
-        let mut out = self.net.infer(&[pre.points.as_slice()], self.seed)?;
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(self.seed);
+        let points: Vec<Point3> = sample_indices(view.cloud.points.len(), n, &mut rng)
+            .iter()
+            .map(|&i| view.cloud.points[i])
+            .collect();
+        anyhow::ensure!(
+            !points.is_empty(),
+            "view {} of scene {} has no points",
+            view.view_index,
+            view.scene_index
+        );
+        let mut out = self.net.infer(&[points.as_slice()], self.seed)?;
         out.pop().context("the model returned no result")
     }
 }
@@ -52,7 +68,13 @@ impl GraspSource for ModelPlanner<'_> {
 /// model, IoU and F1 of the first `views` views of `split`.
 pub fn validate(net: &GraspNet, split: &SplitData, views: usize) -> anyhow::Result<Figures> {
     let mut planner = ModelPlanner { net, seed: 0 };
-    let r = evaluate_dataset(&split.dir, split.source.as_ref(), &mut planner, views, &|| {})?;
+    let r = evaluate_dataset(
+        &split.dir,
+        split.source.as_ref(),
+        &mut planner,
+        views,
+        &|| {},
+    )?;
     let mut figures = vec![
         ("ap".to_string(), 100.0 * r.ap.ap()),
         ("ap_0.8".to_string(), 100.0 * r.ap.ap_at(0.8)),
@@ -100,10 +122,16 @@ fn run_identity(args: &Options, config: &Config, set: &TrainSet) -> serde_json::
 }
 
 /// Appends this stretch to `run.json` (created with the settings).
-fn record_stretch(dir: &Path, identity: &serde_json::Value, summary: &Summary, threads: &str) -> anyhow::Result<()> {
+fn record_stretch(
+    dir: &Path,
+    identity: &serde_json::Value,
+    summary: &Summary,
+    threads: &str,
+) -> anyhow::Result<()> {
     let path = dir.join("run.json");
     let mut record: serde_json::Value = if path.exists() {
-        serde_json::from_str(&std::fs::read_to_string(&path)?).with_context(|| format!("parsing {}", path.display()))?
+        serde_json::from_str(&std::fs::read_to_string(&path)?)
+            .with_context(|| format!("parsing {}", path.display()))?
     } else {
         serde_json::json!({ "settings": identity, "stretches": [] })
     };
@@ -117,7 +145,10 @@ fn record_stretch(dir: &Path, identity: &serde_json::Value, summary: &Summary, t
         "recent_losses": summary.recent,
         "validation": summary.last_validation.as_ref().map(|f| f.iter().map(|(k, v)| (k.clone(), serde_json::Value::from(*v))).collect::<serde_json::Map<_, _>>()),
     });
-    record["stretches"].as_array_mut().context("run.json: `stretches` is not a list")?.push(stretch);
+    record["stretches"]
+        .as_array_mut()
+        .context("run.json: `stretches` is not a list")?
+        .push(stretch);
     record["total_steps"] = summary.last_step.into();
     record["total_wall_seconds"] = summary.total_wall_seconds.into();
     let text = serde_json::to_string_pretty(&record)?;
@@ -139,7 +170,12 @@ pub fn run(args: &Options) -> anyhow::Result<()> {
     anyhow::ensure!(!set.is_empty(), "the training directories hold no views");
     let identity = run_identity(args, &config, &set);
     let validation = match &args.val_data {
-        Some(dir) => Some(SplitData::open(dir, args.objects, args.library_seed, &args.cache)?),
+        Some(dir) => Some(SplitData::open(
+            dir,
+            args.objects,
+            args.library_seed,
+            &args.cache,
+        )?),
         None => None,
     };
     let net = GraspNet::new(config.clone(), args.seed)?;
@@ -156,7 +192,10 @@ pub fn run(args: &Options) -> anyhow::Result<()> {
         steps: args.steps,
         time_budget: args.minutes.map(|m| Duration::from_secs_f64(m * 60.0)),
         seed: args.seed,
-        adam: AdamParams { lr: args.lr, ..AdamParams::default() },
+        adam: AdamParams {
+            lr: args.lr,
+            ..AdamParams::default()
+        },
         lr_decay: args.lr_decay,
         loss_weights: LossWeights::default(),
         checkpoint: args.run_dir.join(CHECKPOINT),
@@ -170,7 +209,9 @@ pub fn run(args: &Options) -> anyhow::Result<()> {
     };
     let loader_set = set.clone();
     let augment = !args.no_augment;
-    let prepare = move |index: usize, rng: &mut rand_chacha::ChaCha8Rng| loader_set.prepare(index, rng, augment);
+    let prepare = move |index: usize, rng: &mut rand_chacha::ChaCha8Rng| {
+        loader_set.prepare(index, rng, augment)
+    };
     let val_views = args.val_views;
     let mut validate_fn = |o: &mut GraspObjective| -> anyhow::Result<Figures> {
         let split = validation.as_ref().context("no validation data")?;
@@ -178,8 +219,19 @@ pub fn run(args: &Options) -> anyhow::Result<()> {
         validate(&o.net, split, val_views)
     };
     let validator: Option<super::trainer::Validator<'_, GraspObjective>> =
-        if args.val_data.is_some() { Some(&mut validate_fn) } else { None };
-    let summary = train(&mut objective, &settings, set.len(), prepare, validator, args.resume)?;
+        if args.val_data.is_some() {
+            Some(&mut validate_fn)
+        } else {
+            None
+        };
+    let summary = train(
+        &mut objective,
+        &settings,
+        set.len(),
+        prepare,
+        validator,
+        args.resume,
+    )?;
     let threads = std::env::var("RAYON_NUM_THREADS").unwrap_or_else(|_| "default".into());
     record_stretch(&args.run_dir, &identity, &summary, &threads)?;
     println!(
@@ -199,14 +251,24 @@ pub fn run(args: &Options) -> anyhow::Result<()> {
 /// converts back to f32), with the config in its header.
 pub fn export(checkpoint: &Path, out: &PathBuf) -> anyhow::Result<()> {
     let saved = super::checkpoint::load(checkpoint)?;
-    let config: Config = serde_json::from_value(saved.meta.run["config"].clone())
-        .with_context(|| format!("{}: no model config in its run settings", checkpoint.display()))?;
+    let config: Config =
+        serde_json::from_value(saved.meta.run["config"].clone()).with_context(|| {
+            format!(
+                "{}: no model config in its run settings",
+                checkpoint.display()
+            )
+        })?;
     let compact = GraspNet::new_with_dtype(config, 0, DType::F16)?;
     super::checkpoint::restore_params(compact.vars(), &saved.params)?;
     if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir)?;
     }
     compact.save(out)?;
-    println!("wrote {} (f16) from step {} of {}", out.display(), saved.meta.step, checkpoint.display());
+    println!(
+        "wrote {} (f16) from step {} of {}",
+        out.display(),
+        saved.meta.step,
+        checkpoint.display()
+    );
     Ok(())
 }
