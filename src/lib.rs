@@ -16,6 +16,7 @@
 //! - [`cli`]: the `occugrasp` subcommands.
 
 pub mod batch;
+pub mod bench;
 pub mod cli;
 pub mod eval;
 pub mod formats;

@@ -1,0 +1,126 @@
+//! The model alone, in this process: per-stage times of `GraspNet::infer` on
+//! a sampled synthetic cloud, at batch 1 and at a larger batch, next to the
+//! FLOP estimate and the floor. This is the "model time" the request-path
+//! figures are compared with, free of queueing and transport.
+
+use std::collections::BTreeMap;
+use std::time::Instant;
+
+use rand::SeedableRng;
+use rand::seq::IndexedRandom;
+use serde::Serialize;
+
+use crate::bench::floor::Floor;
+use crate::bench::stats::{Summary, median};
+use crate::geometry::Point3;
+use crate::model::GraspNet;
+
+/// One model measurement.
+#[derive(Clone, Debug, Serialize)]
+pub struct ModelRun {
+    /// Points in the generated cloud.
+    pub points: usize,
+    /// Points the model saw (the cloud sampled to the preset's `num_points`).
+    pub model_points: usize,
+    /// Clouds per forward.
+    pub batch: usize,
+    /// Wall time of one forward, divided by `batch` (ms per cloud).
+    pub model_ms: Summary,
+    /// Median per-stage time of a forward (ms, whole batch), in execution order.
+    pub stage_ms: Vec<(String, f64)>,
+    pub model_gflop_per_request: f64,
+    /// Time of the estimated FLOPs at the measured matrix rate (ms per cloud).
+    pub floor_ms: f64,
+    /// Median `model_ms / floor_ms`.
+    pub floor_ratio: f64,
+}
+
+/// `cloud` sampled without replacement to at most `n` points (seeded), as the
+/// service's preprocessing does before the model.
+pub fn sample(cloud: &[Point3], n: usize, seed: u64) -> Vec<Point3> {
+    if cloud.len() <= n {
+        return cloud.to_vec();
+    }
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    let mut picked: Vec<Point3> = cloud.choose_multiple(&mut rng, n).copied().collect();
+    picked.sort_by(|a, b| a.z.total_cmp(&b.z).then(a.x.total_cmp(&b.x)));
+    picked
+}
+
+/// Runs `runs` forwards (after one warm-up) of `batch` copies of `cloud`.
+pub fn run(
+    net: &GraspNet,
+    floor: &Floor,
+    cloud: &[Point3],
+    batch: usize,
+    runs: usize,
+) -> anyhow::Result<ModelRun> {
+    let sampled = sample(cloud, net.config().num_points, 0);
+    let clouds: Vec<&[Point3]> = vec![sampled.as_slice(); batch.max(1)];
+    net.infer(&clouds, 0)?;
+    let mut per_cloud = Vec::with_capacity(runs);
+    let mut stages: BTreeMap<usize, (&'static str, Vec<f64>)> = BTreeMap::new();
+    for _ in 0..runs.max(1) {
+        let started = Instant::now();
+        let out = net.infer(&clouds, 0)?;
+        per_cloud.push(started.elapsed().as_secs_f64() * 1e3 / clouds.len() as f64);
+        if let Some(first) = out.first() {
+            for (i, (name, ms)) in first.stage_ms.iter().enumerate() {
+                stages.entry(i).or_insert((name, Vec::new())).1.push(*ms);
+            }
+        }
+    }
+    let flops = net.flops_per_cloud(sampled.len());
+    let floor_ms = floor.floor_ms(flops);
+    let model_ms = Summary::of(&per_cloud);
+    Ok(ModelRun {
+        points: cloud.len(),
+        model_points: sampled.len(),
+        batch: clouds.len(),
+        model_ms,
+        stage_ms: stages
+            .into_values()
+            .map(|(name, v)| (name.to_owned(), median(&v)))
+            .collect(),
+        model_gflop_per_request: flops / 1e9,
+        floor_ms,
+        floor_ratio: model_ms.p50 / floor_ms,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::bench::floor;
+    use crate::model::{Config, synthetic};
+
+    #[test]
+    fn sampling_keeps_small_clouds_and_is_seeded() {
+        let cloud = synthetic::table_scene(500, 1);
+        assert_eq!(sample(&cloud, 1000, 0), cloud);
+        let a = sample(&cloud, 100, 7);
+        assert_eq!(a.len(), 100);
+        assert_eq!(a, sample(&cloud, 100, 7));
+        assert!(a.iter().all(|p| cloud.contains(p)));
+    }
+
+    #[test]
+    fn tiny_model_run_reports_stages_and_floor() {
+        let cfg = Config::tiny();
+        let net = GraspNet::new(cfg.clone(), 0).unwrap();
+        let fl = floor::measure(
+            &floor::model_shapes(&cfg, 400),
+            std::time::Duration::from_millis(2),
+        )
+        .unwrap();
+        let cloud = synthetic::table_scene(600, 0);
+        let r = run(&net, &fl, &cloud, 2, 2).unwrap();
+        assert_eq!(
+            (r.points, r.model_points, r.batch),
+            (600, cfg.num_points, 2)
+        );
+        assert!(r.stage_ms.iter().any(|(name, _)| name == "backbone"));
+        assert!(r.model_gflop_per_request > 0.0 && r.floor_ms > 0.0 && r.floor_ratio > 0.0);
+        assert_eq!(r.model_ms.count, 2);
+    }
+}
