@@ -16,11 +16,22 @@ pub struct PointGrid {
     points: Vec<Point3>,
     /// Point indices, grouped by cell.
     order: Vec<u32>,
+    /// The points in `order` order (contiguous per cell, for cache-friendly scans).
+    sorted: Vec<Point3>,
     /// Cell -> range in `order`.
-    ranges: VoxelMap<(u32, u32)>,
-    /// Bounds of the occupied cells, to stop nearest-neighbour shells early.
+    cells: CellIndex,
+    /// Bounds of the occupied cells (queries clamp to them).
     key_min: VoxelKey,
     key_max: VoxelKey,
+}
+
+/// Where each cell's points sit in `order`: a dense CSR array over the
+/// occupied bounding box when that is small (the usual case: a table-top
+/// scene), a hash map otherwise (sparse, far-flung clouds).
+#[derive(Clone, Debug)]
+enum CellIndex {
+    Dense { dims: [i64; 3], starts: Vec<u32> },
+    Hashed(VoxelMap<(u32, u32)>),
 }
 
 impl PointGrid {
@@ -32,38 +43,119 @@ impl PointGrid {
         } else {
             0.01
         };
-        let mut keyed: Vec<(VoxelKey, u32)> = points
-            .iter()
-            .enumerate()
-            .map(|(i, p)| (voxel_key(p, cell), i as u32))
-            .collect();
-        keyed.sort_unstable();
-        let mut ranges = VoxelMap::default();
+        let keys: Vec<VoxelKey> = points.iter().map(|p| voxel_key(p, cell)).collect();
         let mut key_min = [i32::MAX; 3];
         let mut key_max = [i32::MIN; 3];
-        let mut start = 0usize;
-        while start < keyed.len() {
-            let key = keyed[start].0;
-            let mut end = start + 1;
-            while end < keyed.len() && keyed[end].0 == key {
-                end += 1;
-            }
-            ranges.insert(key, (start as u32, end as u32));
+        for k in &keys {
             for a in 0..3 {
-                key_min[a] = key_min[a].min(key[a]);
-                key_max[a] = key_max[a].max(key[a]);
+                key_min[a] = key_min[a].min(k[a]);
+                key_max[a] = key_max[a].max(k[a]);
             }
-            start = end;
         }
-        let order = keyed.into_iter().map(|(_, i)| i).collect();
+        let dims = [0, 1, 2].map(|a| (i64::from(key_max[a]) - i64::from(key_min[a]) + 1).max(0));
+        let num_cells = dims[0].saturating_mul(dims[1]).saturating_mul(dims[2]);
+        let dense_limit = 4 * points.len() as i64 + (1 << 16);
+        let (order, cells) = if !points.is_empty() && num_cells <= dense_limit {
+            // Counting sort by linear cell index.
+            let linear = |k: &VoxelKey| {
+                let r = [0, 1, 2].map(|a| i64::from(k[a]) - i64::from(key_min[a]));
+                ((r[0] * dims[1] + r[1]) * dims[2] + r[2]) as usize
+            };
+            let mut starts = vec![0u32; num_cells as usize + 1];
+            for k in &keys {
+                starts[linear(k) + 1] += 1;
+            }
+            for c in 0..num_cells as usize {
+                starts[c + 1] += starts[c];
+            }
+            let mut fill = starts.clone();
+            let mut order = vec![0u32; points.len()];
+            for (i, k) in keys.iter().enumerate() {
+                let c = linear(k);
+                order[fill[c] as usize] = i as u32;
+                fill[c] += 1;
+            }
+            (order, CellIndex::Dense { dims, starts })
+        } else {
+            let mut keyed: Vec<(VoxelKey, u32)> = keys
+                .iter()
+                .enumerate()
+                .map(|(i, k)| (*k, i as u32))
+                .collect();
+            keyed.sort_unstable();
+            let mut ranges = VoxelMap::default();
+            let mut start = 0usize;
+            while start < keyed.len() {
+                let key = keyed[start].0;
+                let mut end = start + 1;
+                while end < keyed.len() && keyed[end].0 == key {
+                    end += 1;
+                }
+                ranges.insert(key, (start as u32, end as u32));
+                start = end;
+            }
+            (
+                keyed.into_iter().map(|(_, i)| i).collect(),
+                CellIndex::Hashed(ranges),
+            )
+        };
+        let sorted = order.iter().map(|&i| points[i as usize]).collect();
         Self {
             cell,
             points,
             order,
-            ranges,
+            sorted,
+            cells,
             key_min,
             key_max,
         }
+    }
+
+    /// The range in `order` / `sorted` of the cells `(x, y, z0..=z1)` (one
+    /// contiguous run in the dense index; the hashed index only answers
+    /// single cells, `z0 == z1`).
+    #[inline]
+    fn run(&self, x: i32, y: i32, z0: i32, z1: i32) -> (usize, usize) {
+        match &self.cells {
+            CellIndex::Dense { dims, starts } => {
+                let (rx, ry) = (
+                    i64::from(x - self.key_min[0]),
+                    i64::from(y - self.key_min[1]),
+                );
+                let (rz0, rz1) = (
+                    i64::from(z0 - self.key_min[2]),
+                    i64::from(z1 - self.key_min[2]),
+                );
+                if rx < 0
+                    || rx >= dims[0]
+                    || ry < 0
+                    || ry >= dims[1]
+                    || rz0 > rz1
+                    || rz1 < 0
+                    || rz0 >= dims[2]
+                {
+                    return (0, 0);
+                }
+                let base = (rx * dims[1] + ry) * dims[2];
+                let (c0, c1) = (base + rz0.max(0), base + rz1.min(dims[2] - 1));
+                (
+                    starts[c0 as usize] as usize,
+                    starts[c1 as usize + 1] as usize,
+                )
+            }
+            CellIndex::Hashed(map) => {
+                debug_assert_eq!(z0, z1);
+                map.get(&[x, y, z0])
+                    .map_or((0, 0), |&(s, e)| (s as usize, e as usize))
+            }
+        }
+    }
+
+    /// The point indices of cell `key` (empty outside the occupied box).
+    #[inline]
+    fn cell_members(&self, key: VoxelKey) -> &[u32] {
+        let (s, e) = self.run(key[0], key[1], key[2], key[2]);
+        &self.order[s..e]
     }
 
     /// The indexed points, in their original order.
@@ -95,20 +187,28 @@ impl PointGrid {
         let (klo, khi) = (voxel_key(lo, self.cell), voxel_key(hi, self.cell));
         let klo = [0, 1, 2].map(|a| klo[a].max(self.key_min[a]));
         let khi = [0, 1, 2].map(|a| khi[a].min(self.key_max[a]));
+        let dense = matches!(self.cells, CellIndex::Dense { .. });
         for x in klo[0]..=khi[0] {
             for y in klo[1]..=khi[1] {
-                for z in klo[2]..=khi[2] {
-                    let Some(&(s, e)) = self.ranges.get(&[x, y, z]) else {
-                        continue;
-                    };
-                    for &i in &self.order[s as usize..e as usize] {
-                        let p = &self.points[i as usize];
-                        if (lo.x..=hi.x).contains(&p.x)
-                            && (lo.y..=hi.y).contains(&p.y)
-                            && (lo.z..=hi.z).contains(&p.z)
+                let mut scan = |(s, e): (usize, usize)| {
+                    for k in s..e {
+                        let p = &self.sorted[k];
+                        if lo.x <= p.x
+                            && p.x <= hi.x
+                            && lo.y <= p.y
+                            && p.y <= hi.y
+                            && lo.z <= p.z
+                            && p.z <= hi.z
                         {
-                            visit(i, p);
+                            visit(self.order[k], p);
                         }
+                    }
+                };
+                if dense {
+                    scan(self.run(x, y, klo[2], khi[2]));
+                } else {
+                    for z in klo[2]..=khi[2] {
+                        scan(self.run(x, y, z, z));
                     }
                 }
             }
@@ -189,10 +289,8 @@ impl PointGrid {
                     if !on_face && dz.abs() != ring {
                         continue;
                     }
-                    if let Some(&(s, e)) = self.ranges.get(&[q[0] + dx, q[1] + dy, q[2] + dz]) {
-                        for &i in &self.order[s as usize..e as usize] {
-                            visit(i);
-                        }
+                    for &i in self.cell_members([q[0] + dx, q[1] + dy, q[2] + dz]) {
+                        visit(i);
                     }
                 }
             }

@@ -1,1 +1,357 @@
-//! collision (to be written).
+//! Model-free collision check of predicted grasps (graspnet-spec §4, GSNet's
+//! `ModelFreeCollisionDetector`), plus a table-plane clearance check.
+//!
+//! The scene points (observed, optionally with the centres of predicted
+//! occupied voxels: the paper's "+CD") are voxel-downsampled to centroids and
+//! put in a grid. For each grasp only the points near its gripper are mapped
+//! into the gripper frame `q = Rᵀ(p − t)` and counted in the fingers
+//! (`d − L < x < d`, `w/2 < |y| < w/2 + fw`), the bottom
+//! (`d − L − fw < x ≤ d − L`) and the approach corridor behind it
+//! (`d − L − fw − D_app < x ≤ d − L − fw`), all within `|z| < h/2` (h = the
+//! grasp's height). The grasp collides when the count divided by the
+//! region's volume in voxels exceeds the threshold; with the defaults
+//! (v = 0.01, w = 0.08) that is two or more points.
+
+use super::Grasp;
+use crate::geometry::neighbors::PointGrid;
+use crate::geometry::voxel::voxel_downsample;
+use crate::geometry::{Point3, Vector3};
+
+/// Parameters of the model-free check (defaults: GSNet test.py / demo.py).
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct CollisionConfig {
+    /// Voxel edge for downsampling the scene points (m). Default 0.01.
+    pub voxel_size: f32,
+    /// Finger thickness along the closing axis (m). Default 0.01.
+    pub finger_width: f32,
+    /// Finger length along the approach, back from the fingertips (m). Default 0.06.
+    pub finger_length: f32,
+    /// Length of the approach corridor behind the bottom (m); at least the
+    /// finger width is used. Default 0.05.
+    pub approach_distance: f32,
+    /// Collision when points / region volume (in voxels) exceeds this. Default 0.01.
+    pub collision_threshold: f32,
+    /// Also reject empty grasps: points between the fingers / inner volume
+    /// (in voxels) below this. `None` (default) skips the test.
+    pub empty_threshold: Option<f32>,
+}
+
+impl Default for CollisionConfig {
+    fn default() -> Self {
+        Self {
+            voxel_size: 0.01,
+            finger_width: 0.01,
+            finger_length: 0.06,
+            approach_distance: 0.05,
+            collision_threshold: 0.01,
+            empty_threshold: None,
+        }
+    }
+}
+
+/// A table plane: the points p with `normal·p = offset`, `normal` pointing
+/// from the table towards the objects (unit length).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct TablePlane {
+    /// Unit normal, table to objects.
+    pub normal: Vector3,
+    /// `normal·p` on the plane (m).
+    pub offset: f32,
+    /// Every finger and palm corner must stay at least this high above the
+    /// plane (m); negative tolerates that much penetration (plane-fit noise).
+    pub clearance: f32,
+}
+
+impl TablePlane {
+    /// Height of `p` above the plane (m).
+    #[inline]
+    pub fn height(&self, p: &Point3) -> f32 {
+        self.normal.dot(&p.coords) - self.offset
+    }
+}
+
+/// The collision check over one scene's points.
+#[derive(Clone, Debug)]
+pub struct CollisionDetector {
+    config: CollisionConfig,
+    grid: PointGrid,
+}
+
+/// Why a grasp was rejected.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Rejection {
+    /// Too many scene points in the fingers, bottom or approach corridor.
+    Points,
+    /// Too few points between the fingers (only with `empty_threshold`).
+    Empty,
+    /// A finger or palm corner is below the table plane's clearance.
+    Table,
+}
+
+impl CollisionDetector {
+    /// Indexes `observed` plus `extra` (e.g. the centres of predicted
+    /// occupied voxels), voxel-downsampled together.
+    pub fn new(observed: &[Point3], extra: &[Point3], config: CollisionConfig) -> Self {
+        let downsampled = if extra.is_empty() {
+            voxel_downsample(observed, config.voxel_size)
+        } else {
+            let all: Vec<Point3> = observed.iter().chain(extra).copied().collect();
+            voxel_downsample(&all, config.voxel_size)
+        };
+        Self {
+            config,
+            grid: PointGrid::new(downsampled, 0.02),
+        }
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &CollisionConfig {
+        &self.config
+    }
+
+    /// Number of downsampled points checked against.
+    pub fn num_points(&self) -> usize {
+        self.grid.len()
+    }
+
+    /// Whether `grasp` is rejected by the point test (and the empty test, if on).
+    pub fn check(&self, grasp: &Grasp) -> Option<Rejection> {
+        let c = &self.config;
+        let (w, d, h) = (grasp.width, grasp.depth, grasp.height);
+        let fw = c.finger_width;
+        let len = c.finger_length;
+        let d_app = c.approach_distance.max(fw);
+        let (half_w, outer, half_h) = (w / 2.0, w / 2.0 + fw, h / 2.0);
+        let x_lo = d - len - fw - d_app;
+        // World AABB of the checked box (x in [x_lo, d], |y| <= outer, |z| <= h/2).
+        let local_centre = Vector3::new((x_lo + d) / 2.0, 0.0, 0.0);
+        let local_half = Vector3::new((d - x_lo) / 2.0, outer, half_h);
+        let centre = grasp.translation + grasp.rotation * local_centre;
+        let half = grasp.rotation.abs() * local_half;
+        let (lo, hi) = (Point3::from(centre - half), Point3::from(centre + half));
+        let rt = grasp.rotation.transpose();
+        let (mut body, mut inner) = (0usize, 0usize);
+        self.grid.for_each_in_box(&lo, &hi, |_, p| {
+            let q = rt * (p.coords - grasp.translation);
+            if !(-half_h < q.z && q.z < half_h) {
+                return;
+            }
+            let in_fingers_x = d - len < q.x && q.x < d;
+            let in_span = -outer < q.y && q.y < outer;
+            let finger =
+                in_fingers_x && ((-outer < q.y && q.y < -half_w) || (half_w < q.y && q.y < outer));
+            let bottom = in_span && d - len - fw < q.x && q.x <= d - len;
+            let shifting = in_span && x_lo < q.x && q.x <= d - len - fw;
+            if finger || bottom || shifting {
+                body += 1;
+            } else if in_fingers_x && -half_w <= q.y && q.y <= half_w {
+                inner += 1;
+            }
+        });
+        let v3 = c.voxel_size.powi(3);
+        let volume_finger = h * len * fw / v3;
+        let volume_bottom = h * (w + 2.0 * fw) * fw / v3;
+        let volume_shift = h * (w + 2.0 * fw) * d_app / v3;
+        let volume = 2.0 * volume_finger + volume_bottom + volume_shift;
+        if body as f32 / (volume + 1e-6) > c.collision_threshold {
+            return Some(Rejection::Points);
+        }
+        if let Some(empty) = c.empty_threshold
+            && (inner as f32 / (h * len * w / v3)) < empty
+        {
+            return Some(Rejection::Empty);
+        }
+        None
+    }
+
+    /// [`Self::check`] followed by the table test when a plane is given.
+    pub fn check_with_table(&self, grasp: &Grasp, table: Option<&TablePlane>) -> Option<Rejection> {
+        self.check(grasp).or_else(|| {
+            table
+                .filter(|t| below_table(grasp, t, &self.config))
+                .map(|_| Rejection::Table)
+        })
+    }
+
+    /// Rejections for many grasps (index-aligned); `None` = kept.
+    pub fn check_all(
+        &self,
+        grasps: &[Grasp],
+        table: Option<&TablePlane>,
+    ) -> Vec<Option<Rejection>> {
+        grasps
+            .iter()
+            .map(|g| self.check_with_table(g, table))
+            .collect()
+    }
+}
+
+/// Whether any corner of the fingers or the bottom (palm) of the check's
+/// gripper model sits lower than `table.clearance` above the plane.
+pub fn below_table(grasp: &Grasp, table: &TablePlane, config: &CollisionConfig) -> bool {
+    let (d, fw, len) = (grasp.depth, config.finger_width, config.finger_length);
+    let outer = grasp.width / 2.0 + fw;
+    let half_h = grasp.height / 2.0;
+    // Fingers span x in [d - L, d]; the bottom adds [d - L - fw, d - L]; both
+    // span y in [-outer, outer] at their outer faces, so the hull's corners are:
+    let xs = [d, d - len - fw];
+    for x in xs {
+        for y in [-outer, outer] {
+            for z in [-half_h, half_h] {
+                let p = Point3::from(grasp.translation + grasp.rotation * Vector3::new(x, y, z));
+                if table.height(&p) < table.clearance {
+                    return true;
+                }
+            }
+        }
+    }
+    false
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::grasp::views::rotation_from_approach;
+
+    /// Surface points of an axis-aligned box at 5 mm spacing.
+    fn box_points(centre: Vector3, half: Vector3) -> Vec<Point3> {
+        let step = 0.005;
+        let n = |h: f32| (2.0 * h / step).round() as i32;
+        let mut pts = Vec::new();
+        for i in 0..=n(half.x) {
+            for j in 0..=n(half.y) {
+                for k in 0..=n(half.z) {
+                    let on_face = i == 0
+                        || j == 0
+                        || k == 0
+                        || i == n(half.x)
+                        || j == n(half.y)
+                        || k == n(half.z);
+                    if on_face {
+                        let p = Vector3::new(i as f32, j as f32, k as f32) * step - half + centre;
+                        pts.push(Point3::from(p));
+                    }
+                }
+            }
+        }
+        pts
+    }
+
+    /// A top-down grasp (approach −z) at `t`, closing along x.
+    fn top_down(t: Vector3, width: f32, depth: f32) -> Grasp {
+        let r = rotation_from_approach(&-Vector3::z(), std::f32::consts::FRAC_PI_2);
+        assert!(r.column(1).x.abs() > 0.999);
+        Grasp {
+            width,
+            depth,
+            rotation: r,
+            translation: t,
+            ..Grasp::default()
+        }
+    }
+
+    // A 4 x 4 x 6 cm box standing on z = 0, top at z = 0.06.
+    fn scene() -> Vec<Point3> {
+        box_points(Vector3::new(0.0, 0.0, 0.03), Vector3::new(0.02, 0.02, 0.03))
+    }
+
+    #[test]
+    fn finger_through_the_box_is_rejected_and_free_grasp_kept() {
+        let det = CollisionDetector::new(&scene(), &[], CollisionConfig::default());
+        // Around the box: 8 cm opening, fingertips 2 cm below the top face.
+        let around = top_down(Vector3::new(0.0, 0.0, 0.06), 0.08, 0.02);
+        assert_eq!(det.check(&around), None);
+        // Shifted 3.5 cm along x: one finger runs down through the box.
+        let through = top_down(Vector3::new(0.035, 0.0, 0.06), 0.08, 0.02);
+        assert_eq!(det.check(&through), Some(Rejection::Points));
+        // Too narrow: both fingers inside the box's walls.
+        let narrow = top_down(Vector3::new(0.0, 0.0, 0.06), 0.03, 0.02);
+        assert_eq!(det.check(&narrow), Some(Rejection::Points));
+        // Empty test: a grasp in free space holds nothing.
+        let config = CollisionConfig {
+            empty_threshold: Some(0.01),
+            ..CollisionConfig::default()
+        };
+        let det = CollisionDetector::new(&scene(), &[], config);
+        assert_eq!(det.check(&around), None);
+        assert_eq!(
+            det.check(&top_down(Vector3::new(0.3, 0.0, 0.06), 0.08, 0.02)),
+            Some(Rejection::Empty)
+        );
+    }
+
+    #[test]
+    fn palm_under_the_table_is_rejected() {
+        let det = CollisionDetector::new(&scene(), &[], CollisionConfig::default());
+        let table = TablePlane {
+            normal: Vector3::z(),
+            offset: 0.0,
+            clearance: 0.0,
+        };
+        let around = top_down(Vector3::new(0.0, 0.0, 0.06), 0.08, 0.02);
+        assert_eq!(det.check_with_table(&around, Some(&table)), None);
+        // Approaching from below the table (+z): the palm is under it.
+        let r = rotation_from_approach(&Vector3::z(), 0.0);
+        let from_below = Grasp {
+            rotation: r,
+            translation: Vector3::new(0.2, 0.0, 0.01),
+            ..around
+        };
+        assert_eq!(det.check(&from_below), None);
+        assert_eq!(
+            det.check_with_table(&from_below, Some(&table)),
+            Some(Rejection::Table)
+        );
+        // Fingertips 5 mm into the table at full depth: rejected; a clearance
+        // tolerance of -6 mm accepts it.
+        let low = top_down(Vector3::new(0.2, 0.0, 0.035), 0.08, 0.04);
+        assert!(below_table(&low, &table, det.config()));
+        let tolerant = TablePlane {
+            clearance: -0.006,
+            ..table
+        };
+        assert!(!below_table(&low, &tolerant, det.config()));
+    }
+
+    #[test]
+    fn occupancy_points_count_only_when_included() {
+        // Predicted occupied voxel centres filling the gap where the right
+        // finger goes (the camera never saw them).
+        let hidden: Vec<Point3> = (0..4)
+            .flat_map(|i| {
+                (0..2).map(move |k| {
+                    Point3::new(
+                        0.2 + 0.045,
+                        -0.005 + 0.01 * k as f32,
+                        0.045 + 0.01 * i as f32,
+                    )
+                })
+            })
+            .collect();
+        let grasp = top_down(Vector3::new(0.2, 0.0, 0.08), 0.08, 0.03);
+        let observed_only = CollisionDetector::new(&scene(), &[], CollisionConfig::default());
+        assert_eq!(observed_only.check(&grasp), None);
+        let with_occupancy = CollisionDetector::new(&scene(), &hidden, CollisionConfig::default());
+        assert_eq!(with_occupancy.check(&grasp), Some(Rejection::Points));
+        assert_eq!(
+            with_occupancy.num_points(),
+            observed_only.num_points() + hidden.len()
+        );
+    }
+
+    #[test]
+    fn one_point_is_below_the_threshold_two_are_not() {
+        // Spec §4 worked example: w = 0.08 gives V = 144 voxels, so one
+        // downsampled point (1/144 < 0.01) is tolerated and two are not.
+        let grasp = top_down(Vector3::new(0.0, 0.0, 0.1), 0.08, 0.02);
+        let in_finger = |dz: f32| Point3::new(0.045, 0.0, 0.09 + dz);
+        let one = CollisionDetector::new(&[in_finger(0.0)], &[], CollisionConfig::default());
+        assert_eq!(one.check(&grasp), None);
+        let two = CollisionDetector::new(
+            &[in_finger(0.0), in_finger(0.02)],
+            &[],
+            CollisionConfig::default(),
+        );
+        assert_eq!(two.check(&grasp), Some(Rejection::Points));
+    }
+}
