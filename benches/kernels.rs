@@ -2,9 +2,13 @@
 //! on small seeded inputs sized like one 20,000-point request of the `cpu`
 //! preset: sparse convolution (forward, forward + backward), scatter-max,
 //! bilinear sampling, the 2D plane convolution, set abstraction, FPS, NMS,
-//! voxel hashing, and input decoding. Measurement times are short so the whole
-//! run stays bounded on a shared 2-core machine; read each figure with the
-//! machine's load in mind (`uptime`).
+//! voxel hashing, the collision check, and input decoding. Measurement times
+//! are short so the whole run stays bounded on a shared 2-core machine; read
+//! each figure with the machine's load in mind (`uptime`).
+//!
+//! `collision_check/1024_grasps_20k_points`: the model-free collision check
+//! (graspnet-spec §4, defaults) of 1024 grasps against a 20,000-point table
+//! scene, index build (voxel downsample + grid) included; `_prebuilt` without.
 //!
 //! Filter as usual: `cargo bench --bench kernels -- sparse`.
 
@@ -15,13 +19,16 @@ use std::time::Duration;
 use candle_core::{DType, Device, Tensor, Var};
 use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
 use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
 
 use occugrasp::formats::npy::{NpyArray, NpyData, encode_npy, parse_npy};
 use occugrasp::geometry::fps::farthest_point_sampling;
 use occugrasp::geometry::voxel::voxel_downsample;
 use occugrasp::geometry::{Matrix3, Point3, Vector3};
 use occugrasp::grasp::Grasp;
+use occugrasp::grasp::collision::{CollisionConfig, CollisionDetector, TablePlane};
 use occugrasp::grasp::nms::{NmsConfig, grasp_nms};
+use occugrasp::grasp::views::{angle_bin, rotation_from_approach};
 use occugrasp::model::bilinear::bilinear;
 use occugrasp::model::params::Builder;
 use occugrasp::model::scatter_max::{ScatterPairs, scatter_max};
@@ -32,8 +39,8 @@ use occugrasp::model::{Config, synthetic};
 const POINTS: usize = 20_000;
 const VOXEL: f32 = 0.005;
 
-fn rng(seed: u64) -> rand_chacha::ChaCha8Rng {
-    rand_chacha::ChaCha8Rng::seed_from_u64(seed)
+fn rng(seed: u64) -> ChaCha8Rng {
+    ChaCha8Rng::seed_from_u64(seed)
 }
 
 fn cloud() -> Vec<Point3> {
@@ -214,6 +221,80 @@ fn voxel_hashing_bench(c: &mut Criterion) {
     });
 }
 
+/// 20,000 points: a 0.6 x 0.6 m table patch plus the surfaces of a few boxes,
+/// in a camera-like frame (table at z = 0, objects above it).
+fn collision_scene_points(rng: &mut ChaCha8Rng) -> Vec<Point3> {
+    let mut pts = Vec::with_capacity(20_000);
+    for _ in 0..12_000 {
+        pts.push(Point3::new(
+            rng.random_range(-0.3..0.3),
+            rng.random_range(-0.3..0.3),
+            0.0,
+        ));
+    }
+    while pts.len() < 20_000 {
+        let c = Vector3::new(
+            rng.random_range(-0.2..0.2),
+            rng.random_range(-0.2..0.2),
+            0.0,
+        );
+        for _ in 0..800 {
+            let (u, v) = (rng.random_range(-0.03..0.03), rng.random_range(0.0..0.08));
+            let p = match rng.random_range(0..3) {
+                0 => Vector3::new(u, -0.03, v),
+                1 => Vector3::new(-0.03, u, v),
+                _ => Vector3::new(u, rng.random_range(-0.03..0.03), 0.08),
+            };
+            pts.push(Point3::from(c + p));
+        }
+    }
+    pts.truncate(20_000);
+    pts
+}
+
+fn collision_grasps_near(points: &[Point3], rng: &mut ChaCha8Rng) -> Vec<Grasp> {
+    (0..1024)
+        .map(|_| {
+            let p = points[rng.random_range(0..points.len())];
+            let approach = Vector3::new(
+                rng.random_range(-0.5..0.5),
+                rng.random_range(-0.5..0.5),
+                -1.0,
+            );
+            Grasp {
+                score: rng.random(),
+                width: rng.random_range(0.02..0.1),
+                depth: 0.01 * rng.random_range(1..=4) as f32,
+                rotation: rotation_from_approach(&approach, angle_bin(rng.random_range(0..12))),
+                translation: p.coords,
+                ..Grasp::default()
+            }
+        })
+        .collect()
+}
+
+fn collision_check(c: &mut Criterion) {
+    let mut rng = ChaCha8Rng::seed_from_u64(7);
+    let points = collision_scene_points(&mut rng);
+    let grasps = collision_grasps_near(&points, &mut rng);
+    let table = TablePlane {
+        normal: Vector3::z(),
+        offset: 0.0,
+        clearance: 0.0,
+    };
+    c.bench_function("collision_check/1024_grasps_20k_points", |b| {
+        b.iter(|| {
+            let detector =
+                CollisionDetector::new(black_box(&points), &[], CollisionConfig::default());
+            black_box(detector.check_all(black_box(&grasps), Some(&table)))
+        })
+    });
+    let detector = CollisionDetector::new(&points, &[], CollisionConfig::default());
+    c.bench_function("collision_check/1024_grasps_20k_points_prebuilt", |b| {
+        b.iter(|| black_box(detector.check_all(black_box(&grasps), Some(&table))))
+    });
+}
+
 fn decode_benches(c: &mut Criterion) {
     let points = cloud();
     let xyz: Vec<f32> = points.iter().flat_map(|p| [p.x, p.y, p.z]).collect();
@@ -240,6 +321,7 @@ criterion_group! {
     name = kernels;
     config = config();
     targets = sparse_conv_benches, scatter_max_bench, bilinear_bench, plane_conv_bench,
-        set_abstraction_bench, fps_bench, nms_bench, voxel_hashing_bench, decode_benches
+        set_abstraction_bench, fps_bench, nms_bench, voxel_hashing_bench, collision_check,
+        decode_benches
 }
 criterion_main!(kernels);
