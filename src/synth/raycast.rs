@@ -47,6 +47,9 @@ type Span = (f32, Vector3, f32, Vector3);
 #[derive(Clone, Debug)]
 pub struct ExactShape {
     parts: Vec<(Isometry3, Convex)>,
+    /// Bounding sphere (object-frame centre, radius) of each part, to skip
+    /// parts a ray cannot reach (compounds have up to ~20 parts).
+    spheres: Vec<(Point3, f32)>,
 }
 
 /// A hit: distance along the unit ray and the outward unit normal (the
@@ -56,15 +59,29 @@ pub type Hit = (f32, Vector3);
 impl ExactShape {
     /// Splits `shape` into convex parts (a compound's parts, or the shape itself).
     pub fn new(shape: &SharedShape) -> Self {
-        let parts = match shape.as_compound() {
+        let shapes: Vec<(Isometry3, SharedShape)> = match shape.as_compound() {
             Some(c) => c
                 .shapes()
                 .iter()
-                .map(|(pose, s)| (pose_from_parry(pose), convex_of(s)))
+                .map(|(pose, s)| (pose_from_parry(pose), s.clone()))
                 .collect(),
-            None => vec![(Isometry3::identity(), convex_of(shape))],
+            None => vec![(Isometry3::identity(), shape.clone())],
         };
-        Self { parts }
+        let spheres = shapes
+            .iter()
+            .map(|(pose, s)| {
+                let aabb = s.compute_local_aabb();
+                let centre = Point3::from(vector_from_parry((aabb.mins + aabb.maxs) / 2.0));
+                let radius =
+                    vector_from_parry((aabb.maxs - aabb.mins) / 2.0).norm() * 1.0001 + 1e-6;
+                (pose * centre, radius)
+            })
+            .collect();
+        let parts = shapes
+            .iter()
+            .map(|(pose, s)| (*pose, convex_of(s)))
+            .collect();
+        Self { parts, spheres }
     }
 
     /// First hit of the ray `origin + t·dir` (`dir` unit) with `t <= max_t`.
@@ -72,7 +89,14 @@ impl ExactShape {
     /// it leaves the part it starts in (or enters another, if sooner).
     pub fn cast_ray(&self, origin: &Point3, dir: &Vector3, max_t: f32, solid: bool) -> Option<Hit> {
         let mut best: Option<Hit> = None;
-        for (pose, part) in &self.parts {
+        for ((pose, part), (centre, radius)) in self.parts.iter().zip(&self.spheres) {
+            // Skip parts whose bounding sphere the segment [0, reach] misses.
+            let reach = best.map_or(max_t, |(t, _)| t.min(max_t));
+            let oc = centre - origin;
+            let along = oc.dot(dir).clamp(0.0, reach);
+            if (oc - dir * along).norm_squared() > radius * radius {
+                continue;
+            }
             let o = pose.inverse_transform_point(origin);
             let d = pose.inverse_transform_vector(dir);
             let hit = match part {
