@@ -120,12 +120,18 @@ impl EvalGripper {
     pub fn hits_in_grid(&self, grasp: &Grasp, grid: &PointGrid) -> GripperHits {
         let mut hits = GripperHits::default();
         let rt = grasp.rotation.transpose();
-        let (centre, radius) = self.bounding_sphere(grasp.width, grasp.depth);
-        let centre = Point3::from(grasp.translation + grasp.rotation * centre);
-        let points = grid.points();
-        grid.for_each_within(&centre, radius, |i, _| {
-            self.count(&rt, grasp, &points[i as usize], &mut hits)
-        });
+        // World AABB of the gripper's box (palm back face to fingertips).
+        let (centre, _) = self.bounding_sphere(grasp.width, grasp.depth);
+        let x_lo = -(self.depth_base + self.finger_width);
+        let half = Vector3::new(
+            (grasp.depth.max(x_lo) - x_lo) / 2.0,
+            grasp.width / 2.0 + self.finger_width,
+            self.height / 2.0,
+        );
+        let centre = grasp.translation + grasp.rotation * centre;
+        let half = grasp.rotation.abs() * half;
+        let (lo, hi) = (Point3::from(centre - half), Point3::from(centre + half));
+        grid.for_each_in_box(&lo, &hi, |_, p| self.count(&rt, grasp, p, &mut hits));
         hits
     }
 
@@ -229,6 +235,26 @@ mod tests {
         assert!(hits.inner >= 10);
         assert!(!hits.collided_or_empty(gripper.min_inner_points));
         assert_eq!(gripper.hits_in_grid(&good, &grid), hits);
+
+        // The grid query sees exactly the points a full scan sees.
+        for i in 0..60 {
+            let t = i as f32 * 0.37;
+            let g = Grasp {
+                width: 0.02 + 0.0013 * i as f32,
+                depth: 0.01 * (1 + i % 4) as f32,
+                rotation: rotation_from_approach(
+                    &Vector3::new(t.sin(), t.cos(), -1.5 + (t * 0.7).sin()),
+                    t,
+                ),
+                translation: Vector3::new(0.03 * (t * 1.3).sin(), 0.03 * (t * 0.9).cos(), 0.025),
+                ..Grasp::default()
+            };
+            assert_eq!(
+                gripper.hits_in_grid(&g, &grid),
+                gripper.hits(&g, &pts),
+                "grasp {i}"
+            );
+        }
 
         // Too narrow: the fingers cut through the cube.
         let narrow = Grasp {
