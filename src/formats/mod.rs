@@ -1,4 +1,4 @@
-//! Point-cloud and grasp file formats: NPY, PLY, PCD (to be written).
+//! Point-cloud and grasp file formats: NPY (arrays, graspnetAPI grasp rows), PLY, PCD.
 
 pub mod npy;
 pub mod pcd;
