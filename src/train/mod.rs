@@ -11,6 +11,7 @@
 //! - [`data`]: training views from the benchmark files; [`objective`]: the
 //!   network's loss on one view (targets assembled between the two stages).
 //! - [`trainer`]: the loop; [`session`]: `occugrasp train` end to end.
+//! - [`shipped`]: the fixed-scene AP guard of the shipped weight files.
 
 pub mod adam;
 pub mod augment;
@@ -23,4 +24,5 @@ pub mod loss;
 pub mod objective;
 pub mod plot;
 pub mod session;
+pub mod shipped;
 pub mod trainer;
