@@ -19,11 +19,14 @@ use rayon::prelude::*;
 
 use super::kernels::{Real, contiguous, same_dtype, to_vec, with_real};
 
-/// The sampling op: `planes (P, H, W, C)`, `uv (Q, S, 2)` → `(Q, S, C)`.
+/// The sampling op: `planes (P, H, W, C)`, `uv (Q, S, 2)` → `(Q, S/group, C)`,
+/// each output the sum of `group` consecutive samples (1: plain sampling).
 #[derive(Clone)]
 pub struct Bilinear {
     /// Plane index of every sample, `Q·S` entries.
     pub plane_of: Arc<Vec<u32>>,
+    /// Consecutive samples summed into one output row.
+    pub group: usize,
 }
 
 /// The four taps of one sample: row/col indices, weights, and the pixel
@@ -76,29 +79,34 @@ struct Dims {
     w: usize,
     c: usize,
     s: usize,
+    group: usize,
 }
 
 fn forward<T: Real>(planes: &[T], uv: &[T], plane_of: &[u32], d: &Dims) -> Vec<T> {
     let one = T::from_f64(1.0);
-    let mut out = vec![T::from_f64(0.0); plane_of.len() * d.c];
-    out.par_chunks_mut(d.c).enumerate().for_each(|(qs, dst)| {
-        let t = taps(uv[2 * qs], uv[2 * qs + 1], d.h, d.w);
-        let base = plane_of[qs] as usize * d.h * d.w;
-        let row = |y: usize, x: usize| {
-            &planes[(base + y * d.w + x) * d.c..(base + y * d.w + x + 1) * d.c]
-        };
-        let (r00, r01, r10, r11) = (
-            row(t.y0, t.x0),
-            row(t.y0, t.x1),
-            row(t.y1, t.x0),
-            row(t.y1, t.x1),
-        );
-        let (w00, w01) = ((one - t.wx) * (one - t.wy), t.wx * (one - t.wy));
-        let (w10, w11) = ((one - t.wx) * t.wy, t.wx * t.wy);
-        for ch in 0..d.c {
-            dst[ch] = w00 * r00[ch] + w01 * r01[ch] + w10 * r10[ch] + w11 * r11[ch];
-        }
-    });
+    let mut out = vec![T::from_f64(0.0); plane_of.len() / d.group * d.c];
+    out.par_chunks_mut(d.c)
+        .enumerate()
+        .for_each(|(row_out, dst)| {
+            for qs in row_out * d.group..(row_out + 1) * d.group {
+                let t = taps(uv[2 * qs], uv[2 * qs + 1], d.h, d.w);
+                let base = plane_of[qs] as usize * d.h * d.w;
+                let row = |y: usize, x: usize| {
+                    &planes[(base + y * d.w + x) * d.c..(base + y * d.w + x + 1) * d.c]
+                };
+                let (r00, r01, r10, r11) = (
+                    row(t.y0, t.x0),
+                    row(t.y0, t.x1),
+                    row(t.y1, t.x0),
+                    row(t.y1, t.x1),
+                );
+                let (w00, w01) = ((one - t.wx) * (one - t.wy), t.wx * (one - t.wy));
+                let (w10, w11) = ((one - t.wx) * t.wy, t.wx * t.wy);
+                for ch in 0..d.c {
+                    dst[ch] += w00 * r00[ch] + w01 * r01[ch] + w10 * r10[ch] + w11 * r11[ch];
+                }
+            }
+        });
     out
 }
 
@@ -116,7 +124,7 @@ fn backward<T: Real>(
     for qs in 0..plane_of.len() {
         let t = taps(uv[2 * qs], uv[2 * qs + 1], d.h, d.w);
         let base = plane_of[qs] as usize * d.h * d.w;
-        let g = &grad[qs * d.c..(qs + 1) * d.c];
+        let g = &grad[qs / d.group * d.c..(qs / d.group + 1) * d.c];
         let idx = |y: usize, x: usize| (base + y * d.w + x) * d.c;
         let (i00, i01, i10, i11) = (
             idx(t.y0, t.x0),
@@ -151,7 +159,13 @@ impl Bilinear {
     fn dims(&self, planes: &Shape, uv: &Shape) -> Result<Dims> {
         let (p, h, w, c) = planes.dims4()?;
         let (q, s, two) = uv.dims3()?;
-        if two != 2 || q * s != self.plane_of.len() || h == 0 || w == 0 {
+        if two != 2
+            || q * s != self.plane_of.len()
+            || h == 0
+            || w == 0
+            || self.group == 0
+            || s % self.group != 0
+        {
             candle_core::bail!(
                 "bilinear: uv {uv:?} for {} samples on planes {planes:?}",
                 self.plane_of.len()
@@ -160,7 +174,14 @@ impl Bilinear {
         if let Some(&bad) = self.plane_of.iter().find(|&&i| i as usize >= p) {
             candle_core::bail!("bilinear: plane index {bad} out of {p}");
         }
-        Ok(Dims { p, h, w, c, s })
+        Ok(Dims {
+            p,
+            h,
+            w,
+            c,
+            s,
+            group: self.group,
+        })
     }
 }
 
@@ -186,7 +207,8 @@ impl CustomOp2 for Bilinear {
                 &d,
             );
             let q = self.plane_of.len() / d.s.max(1);
-            Ok((T::to_cpu_storage_owned(out), Shape::from((q, d.s, d.c))))
+            let shape = Shape::from((q, d.s / d.group, d.c));
+            Ok((T::to_cpu_storage_owned(out), shape))
         })
     }
 
@@ -214,14 +236,19 @@ impl CustomOp2 for Bilinear {
 }
 
 /// Samples `planes (P, H, W, C)` at `uv (Q, S, 2)`, sample (q, s) on plane
-/// `plane_of[q·S + s]`; returns `(Q, S, C)`.
-pub fn bilinear(planes: &Tensor, uv: &Tensor, plane_of: &Arc<Vec<u32>>) -> Result<Tensor> {
-    planes.contiguous()?.apply_op2(
-        &uv.contiguous()?,
-        Bilinear {
-            plane_of: plane_of.clone(),
-        },
-    )
+/// `plane_of[q·S + s]`, summing every `group` consecutive samples; returns
+/// `(Q, S / group, C)`.
+pub fn bilinear(
+    planes: &Tensor,
+    uv: &Tensor,
+    plane_of: &Arc<Vec<u32>>,
+    group: usize,
+) -> Result<Tensor> {
+    let op = Bilinear {
+        plane_of: plane_of.clone(),
+        group,
+    };
+    planes.contiguous()?.apply_op2(&uv.contiguous()?, op)
 }
 
 #[cfg(test)]
@@ -269,7 +296,7 @@ mod tests {
         let dev = Device::Cpu;
         let planes = Var::from_tensor(&Tensor::from_vec(pv.clone(), (p, h, w, c), &dev)?)?;
         let uv = Var::from_tensor(&Tensor::from_vec(uvv.clone(), (q, s, 2), &dev)?)?;
-        let out = bilinear(planes.as_tensor(), uv.as_tensor(), &plane_of)?;
+        let out = bilinear(planes.as_tensor(), uv.as_tensor(), &plane_of, 1)?;
         let reference = |pv: &[f64], uvv: &[f64]| -> Vec<f64> {
             let mut r = Vec::new();
             for qs in 0..q * s {
@@ -317,6 +344,20 @@ mod tests {
                 duv[idx]
             );
         }
+        Ok(())
+    }
+
+    #[test]
+    fn grouped_sampling_sums_consecutive_samples() -> Result<()> {
+        let dev = Device::Cpu;
+        let planes = Tensor::randn(0f64, 1.0, (4, 6, 5, 3), &dev)?;
+        let uv = Tensor::rand(-1f64, 1.0, (5, 6, 2), &dev)?;
+        let plane_of: Arc<Vec<u32>> = Arc::new((0..30).map(|i| (i % 4) as u32).collect());
+        let single = bilinear(&planes, &uv, &plane_of, 1)?;
+        let grouped = bilinear(&planes, &uv, &plane_of, 3)?;
+        let expect = single.reshape((5, 2, 3, 3))?.sum(2)?;
+        let diff = (grouped - expect)?.abs()?.max_all()?.to_scalar::<f64>()?;
+        assert!(diff < 1e-12, "{diff}");
         Ok(())
     }
 }

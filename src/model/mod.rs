@@ -4,8 +4,9 @@
 //! except reading and writing weights.
 //!
 //! Layout, bottom up:
-//! - [`kernels`], [`sparse`], [`scatter_max`], [`bilinear`]: the custom candle
-//!   ops (fused sparse convolution, scatter-max, bilinear sampling), each with
+//! - [`kernels`], [`sparse`], [`scatter_max`], [`bilinear`], [`linear`]: the custom
+//!   candle ops (fused sparse convolution, scatter-max, bilinear sampling, fused
+//!   dense + bias + ReLU), each with
 //!   a hand-written backward and a reference test.
 //! - [`params`]: the named parameter store, dense / batch-norm / conv layers.
 //! - [`backbone`], [`triplane`], [`region`], [`shape`]: the network's parts.
@@ -20,6 +21,7 @@ pub mod bilinear;
 pub mod config;
 pub mod flops;
 pub mod kernels;
+pub mod linear;
 pub mod net;
 pub mod output;
 pub mod params;

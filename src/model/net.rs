@@ -135,6 +135,32 @@ pub struct Stage1 {
     pub view_scores: Tensor,
 }
 
+/// The parts of the query features f = f_G ⊕ f_seed ⊕ f_PE of all query
+/// voxels, kept apart (see `query_features`).
+pub struct QueryFeatures {
+    /// f_G `(Q, C_G)`.
+    pub global: Tensor,
+    /// f_PE `(Q, C_PE)`.
+    pub position: Tensor,
+    /// Row of each query's nearest grasp point in the grasp features, `(Q)`.
+    pub nearest: Tensor,
+}
+
+impl QueryFeatures {
+    /// The full query features `(n, C_Q)` of query rows `idx`.
+    pub fn rows(&self, grasp_features: &Tensor, idx: &Tensor) -> candle_core::Result<Tensor> {
+        let seed = grasp_features.index_select(&self.nearest.index_select(idx, 0)?, 0)?;
+        Tensor::cat(
+            &[
+                &self.global.index_select(idx, 0)?,
+                &seed,
+                &self.position.index_select(idx, 0)?,
+            ],
+            1,
+        )
+    }
+}
+
 /// What stage 2 returns.
 pub struct Stage2 {
     /// Occupancy logits of the query voxels, clouds concatenated `(Q)` (full only).
@@ -375,7 +401,7 @@ impl GraspNet {
         timer.lap("graspable");
         let grasp_rows = Tensor::from_vec(grasp_rows.clone(), grasp_rows.len(), &Device::Cpu)?;
         let features = voxel_features.index_select(&grasp_rows, 0)?;
-        let hidden = self.view_hidden.forward(&features)?.relu()?;
+        let hidden = self.view_hidden.forward_relu(&features)?;
         let view_scores = self.view_out.forward(&hidden)?;
         let grasp_features = (features + hidden)?;
         timer.lap("view");
@@ -498,7 +524,7 @@ impl GraspNet {
         s1: &Stage1,
         queries: &[QueryVoxels],
         timer: &mut StageTimer,
-    ) -> anyhow::Result<(Tensor, Tensor, EncodedPlanes)> {
+    ) -> anyhow::Result<(QueryFeatures, Tensor, EncodedPlanes)> {
         let tri = self.triplane.as_ref().context("tri-plane missing")?;
         let planes = tri.encode(
             clouds,
@@ -539,21 +565,42 @@ impl GraspNet {
         timer.lap("nearest_grasp_point");
         let nearest = Tensor::from_vec(nearest, total_q, &Device::Cpu)?;
         let pos = Tensor::from_vec(pos, (total_q, 9), &Device::Cpu)?.to_dtype(self.dtype)?;
-        let f_pos = self
+        let position = self
             .position
             .as_ref()
             .context("position MLP missing")?
             .forward(&pos)?;
-        let f_seed = s1.grasp_features.index_select(&nearest, 0)?;
-        let f_query = Tensor::cat(&[&f_global, &f_seed, &f_pos], 1)?;
-        let logits = self
+        let parts = QueryFeatures {
+            global: f_global,
+            position,
+            nearest,
+        };
+        // The decoder's first layer on f = f_G ⊕ f_seed ⊕ f_PE, split by
+        // blocks: the f_seed block is applied once per grasp point and
+        // gathered, so the C_Q-wide query feature is only ever built for the
+        // few rows the shape feature pools (same function, exactly).
+        let decoder = self
             .occupancy
             .as_ref()
-            .context("occupancy decoder missing")?
-            .forward(&f_query)?
-            .squeeze(1)?;
+            .context("occupancy decoder missing")?;
+        let first = &decoder.layers[0];
+        let (cg, cp) = (
+            self.config.global_channels,
+            self.config.backbone.out_channels,
+        );
+        let w = |start: usize, len: usize| first.weight.narrow(0, start, len);
+        let from_seed = s1
+            .grasp_features
+            .matmul(&w(cg, cp)?)?
+            .index_select(&parts.nearest, 0)?;
+        let pre = ((parts.global.matmul(&w(0, cg)?)? + from_seed)?
+            + parts
+                .position
+                .matmul(&w(cg + cp, self.config.position_channels)?)?)?
+        .broadcast_add(&first.bias)?;
+        let logits = decoder.forward_from(&pre.relu()?, 1)?.squeeze(1)?;
         timer.lap("occupancy_decoder");
-        Ok((f_query, logits, planes))
+        Ok((parts, logits, planes))
     }
 
     /// Shape features `(B·M, C_S + C_Q)` of the grasp regions at `rotations`.
@@ -563,7 +610,7 @@ impl GraspNet {
         rotations: &[Matrix3],
         queries: &[QueryVoxels],
         probability: &[f32],
-        f_query: &Tensor,
+        f_query: &QueryFeatures,
     ) -> anyhow::Result<Tensor> {
         let cfg = &self.config;
         let mut sel = ShapeSelection::default();
@@ -589,7 +636,7 @@ impl GraspNet {
         let encoder = self.shape.as_ref().context("shape encoder missing")?;
         let f_shape = encoder.forward(&sel.local, cfg.shape_points, self.dtype)?;
         let keys = Tensor::from_vec(sel.key_rows, regions * cfg.key_points, &Device::Cpu)?;
-        let f_keys = group_max(&f_query.index_select(&keys, 0)?, cfg.key_points)?;
+        let f_keys = group_max(&f_query.rows(&s1.grasp_features, &keys)?, cfg.key_points)?;
         Ok(Tensor::cat(&[&f_shape, &f_keys], 1)?)
     }
 

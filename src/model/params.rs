@@ -15,6 +15,7 @@ use candle_core::{D, DType, Device, Result, Tensor, Var};
 use rand::SeedableRng;
 use rand_distr::{Distribution, Normal};
 
+use super::linear::linear;
 use super::sparse::{KernelMap, sparse_conv};
 
 /// Training (batch statistics, raw weights, differentiable) or inference
@@ -125,7 +126,12 @@ impl Dense {
     }
 
     pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        x.matmul(&self.weight)?.broadcast_add(&self.bias)
+        linear(x, &self.weight, &self.bias, false)
+    }
+
+    /// `relu(x·W + b)`, fused.
+    pub fn forward_relu(&self, x: &Tensor) -> Result<Tensor> {
+        linear(x, &self.weight, &self.bias, true)
     }
 
     /// Input and output widths.
@@ -155,12 +161,17 @@ impl Mlp {
     }
 
     pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        self.forward_from(x, 0)
+    }
+
+    /// Applies layers `start..` to `x` (the output of layer `start − 1`,
+    /// activation included), for callers that evaluate the first layers in
+    /// a factored form.
+    pub fn forward_from(&self, x: &Tensor, start: usize) -> Result<Tensor> {
         let mut x = x.clone();
-        for (i, layer) in self.layers.iter().enumerate() {
-            x = layer.forward(&x)?;
-            if self.relu_last || i + 1 < self.layers.len() {
-                x = x.relu()?;
-            }
+        for (i, layer) in self.layers.iter().enumerate().skip(start) {
+            let relu = self.relu_last || i + 1 < self.layers.len();
+            x = linear(&x, &layer.weight, &layer.bias, relu)?;
         }
         Ok(x)
     }

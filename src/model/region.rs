@@ -10,7 +10,9 @@
 
 use crate::geometry::{Matrix3, Point3, Vector3};
 
-use super::sparse::{VoxelMap, pack_key};
+use std::hash::BuildHasherDefault;
+
+use super::sparse::{VoxelHasher, VoxelMap, pack_key};
 
 /// The cylinder's radius and axial range (m).
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -161,34 +163,59 @@ impl QueryVoxels {
 /// reach); farther queries fall back to a full scan. `points` must not be empty.
 pub fn nearest_points(points: &[Point3], queries: &[Point3], cell: f32) -> Vec<u32> {
     let key = |p: &Point3| [p.x, p.y, p.z].map(|v| (v / cell).floor() as i32);
-    let mut grid: std::collections::HashMap<[i32; 3], Vec<u32>> = std::collections::HashMap::new();
-    for (i, p) in points.iter().enumerate() {
-        grid.entry(key(p)).or_default().push(i as u32);
-    }
-    let scan = |q: &Point3, ids: &mut dyn Iterator<Item = u32>| -> Option<(f32, u32)> {
-        let mut best: Option<(f32, u32)> = None;
-        for i in ids {
-            let d = (points[i as usize] - q).norm_squared();
-            if best.is_none_or(|(bd, bi)| d < bd || (d == bd && i < bi)) {
-                best = Some((d, i));
-            }
+    // Points sorted by cell; the map gives each occupied cell's range.
+    let mut order: Vec<(u64, u32)> = points
+        .iter()
+        .enumerate()
+        .map(|(i, p)| (pack_key(0, key(p)), i as u32))
+        .collect();
+    order.sort_unstable();
+    let mut cells: std::collections::HashMap<u64, (u32, u32), BuildHasherDefault<VoxelHasher>> =
+        std::collections::HashMap::with_capacity_and_hasher(order.len(), Default::default());
+    let mut start = 0;
+    while start < order.len() {
+        let mut end = start + 1;
+        while end < order.len() && order[end].0 == order[start].0 {
+            end += 1;
         }
-        best
+        cells.insert(order[start].0, (start as u32, end as u32));
+        start = end;
+    }
+    let closer = |best: Option<(f32, u32)>, d: f32, i: u32| {
+        best.is_none_or(|(bd, bi)| d < bd || (d == bd && i < bi))
     };
     queries
         .iter()
         .map(|q| {
             let k = key(q);
-            let mut near = (-1..=1)
-                .flat_map(|dx| (-1..=1).flat_map(move |dy| (-1..=1).map(move |dz| [dx, dy, dz])));
-            let mut ids = near
-                .by_ref()
-                .filter_map(|d| grid.get(&[k[0] + d[0], k[1] + d[1], k[2] + d[2]]))
-                .flatten()
-                .copied();
-            match scan(q, &mut ids) {
+            let mut best: Option<(f32, u32)> = None;
+            for dx in -1..=1 {
+                for dy in -1..=1 {
+                    for dz in -1..=1 {
+                        let c = pack_key(0, [k[0] + dx, k[1] + dy, k[2] + dz]);
+                        if let Some(&(lo, hi)) = cells.get(&c) {
+                            for &(_, i) in &order[lo as usize..hi as usize] {
+                                let d = (points[i as usize] - q).norm_squared();
+                                if closer(best, d, i) {
+                                    best = Some((d, i));
+                                }
+                            }
+                        }
+                    }
+                }
+            }
+            match best {
                 Some((d, i)) if d <= cell * cell => i,
-                _ => scan(q, &mut (0..points.len() as u32)).map_or(0, |(_, i)| i),
+                _ => {
+                    let mut best: Option<(f32, u32)> = None;
+                    for (i, p) in points.iter().enumerate() {
+                        let d = (p - q).norm_squared();
+                        if closer(best, d, i as u32) {
+                            best = Some((d, i as u32));
+                        }
+                    }
+                    best.map_or(0, |(_, i)| i)
+                }
             }
         })
         .collect()

@@ -254,11 +254,28 @@ impl TriPlane {
             }
         }
         let uv = Tensor::from_vec(uv, (total, 3 * k_n, 2), &Device::Cpu)?.to_dtype(dtype)?;
-        let sampled = bilinear(&planes.planes, &uv, &Arc::new(plane_of))?;
-        let ct = planes.planes.dim(3)?;
-        let per_group = self
-            .fuse_group
-            .forward(&sampled.reshape((total * k_n, 3 * ct))?)?;
+        // Ẽ1's first layer is linear in the concatenated samples, and sampling
+        // is linear in the planes, so W1·[f_0; f_1; f_2] = Σ_i BI(P_i·W1_i): project
+        // each plane by its block of W1 (3·B·K·H·W rows instead of K·Q) and
+        // let the op sum a group's three samples. Same function, exactly.
+        let first = &self.fuse_group.layers[0];
+        let (n_planes, h, w, ct) = planes.planes.dims4()?;
+        let per = n_planes / 3;
+        let mut projected = Vec::with_capacity(3);
+        for i in 0..3 {
+            let block = planes
+                .planes
+                .narrow(0, i * per, per)?
+                .reshape((per * h * w, ct))?;
+            projected.push(block.matmul(&first.weight.narrow(0, i * ct, ct)?)?);
+        }
+        let c1 = first.weight.dim(1)?;
+        let projected = Tensor::cat(&projected, 0)?.reshape((n_planes, h, w, c1))?;
+        let summed = bilinear(&projected, &uv, &Arc::new(plane_of), 3)?;
+        let pre = summed
+            .reshape((total * k_n, c1))?
+            .broadcast_add(&first.bias)?;
+        let per_group = self.fuse_group.forward_from(&pre.relu()?, 1)?;
         let width = per_group.dim(1)?;
         self.fuse_global
             .forward(&per_group.reshape((total, k_n * width))?)

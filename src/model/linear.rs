@@ -1,0 +1,271 @@
+//! A fused dense layer, `y = x·W + b` with an optional ReLU, as one candle op.
+//!
+//! The network's MLPs run on tens of thousands of rows (query voxels, grouped
+//! set-abstraction members); as separate candle ops, the bias broadcast, the
+//! ReLU and their backward passes are single-threaded full passes over the
+//! activations that cost more than the matrix product (candle-notes §2, §5).
+//! Here the product (the gemm crate, split over row blocks), bias and ReLU are
+//! one pass, and the backward is three gemms on the masked gradient:
+//! `dX = G'·Wᵀ`, `dW = Xᵀ·G'` (row blocks summed in a fixed order, so results
+//! do not depend on thread timing), `db = Σ G'`, with `G' = G ⊙ [y > 0]`.
+
+use candle_core::backend::BackendStorage;
+use candle_core::{CpuStorage, CustomOp3, Layout, Result, Shape, Tensor, WithDType};
+use rayon::prelude::*;
+
+use super::kernels::{MatRef, Real, contiguous, matmul, split_ranges, to_vec, with_real};
+
+/// Rows per parallel block.
+const BLOCK_ROWS: usize = 1024;
+
+/// The fused op: `x (n, k)`, `w (k, m)`, `b (m)` → `(n, m)`.
+#[derive(Clone, Copy)]
+pub struct Linear {
+    pub relu: bool,
+}
+
+fn forward<T: Real>(x: &[T], w: &[T], b: &[T], n: usize, k: usize, m: usize, relu: bool) -> Vec<T> {
+    let zero = T::from_f64(0.0);
+    let mut out = vec![zero; n * m];
+    out.par_chunks_mut(BLOCK_ROWS * m)
+        .enumerate()
+        .for_each(|(blk, dst)| {
+            let rows = dst.len() / m;
+            let xs = &x[blk * BLOCK_ROWS * k..(blk * BLOCK_ROWS + rows) * k];
+            matmul(
+                dst,
+                false,
+                MatRef::rows(xs, k),
+                MatRef::rows(w, m),
+                rows,
+                m,
+                k,
+            );
+            for row in dst.chunks_mut(m) {
+                for (v, &bias) in row.iter_mut().zip(b) {
+                    *v += bias;
+                    if relu && *v < zero {
+                        *v = zero;
+                    }
+                }
+            }
+        });
+    out
+}
+
+/// Gradients `(dX, dW, db)`.
+#[allow(clippy::too_many_arguments)]
+fn backward<T: Real>(
+    x: &[T],
+    w: &[T],
+    y: &[T],
+    g: &[T],
+    n: usize,
+    k: usize,
+    m: usize,
+    relu: bool,
+) -> (Vec<T>, Vec<T>, Vec<T>) {
+    let zero = T::from_f64(0.0);
+    let masked: Vec<T> = if relu {
+        g.iter()
+            .zip(y)
+            .map(|(&g, &y)| if y > zero { g } else { zero })
+            .collect()
+    } else {
+        g.to_vec()
+    };
+    let mut dx = vec![zero; n * k];
+    dx.par_chunks_mut(BLOCK_ROWS * k)
+        .enumerate()
+        .for_each(|(blk, dst)| {
+            let rows = dst.len() / k;
+            let gs = &masked[blk * BLOCK_ROWS * m..(blk * BLOCK_ROWS + rows) * m];
+            matmul(
+                dst,
+                false,
+                MatRef::rows(gs, m),
+                MatRef::transposed(w, m),
+                rows,
+                k,
+                m,
+            );
+        });
+    let parts: Vec<(Vec<T>, Vec<T>)> = split_ranges(n, rayon::current_num_threads())
+        .into_par_iter()
+        .map(|r| {
+            let mut dw = vec![zero; k * m];
+            let xs = &x[r.start * k..r.end * k];
+            let gs = &masked[r.start * m..r.end * m];
+            matmul(
+                &mut dw,
+                false,
+                MatRef::transposed(xs, k),
+                MatRef::rows(gs, m),
+                k,
+                m,
+                r.len(),
+            );
+            let mut db = vec![zero; m];
+            for row in gs.chunks(m) {
+                for (a, &v) in db.iter_mut().zip(row) {
+                    *a += v;
+                }
+            }
+            (dw, db)
+        })
+        .collect();
+    let (mut dw, mut db) = (vec![zero; k * m], vec![zero; m]);
+    for (pw, pb) in parts {
+        dw.iter_mut().zip(&pw).for_each(|(a, &v)| *a += v);
+        db.iter_mut().zip(&pb).for_each(|(a, &v)| *a += v);
+    }
+    (dx, dw, db)
+}
+
+impl CustomOp3 for Linear {
+    fn name(&self) -> &'static str {
+        "linear"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+        s3: &CpuStorage,
+        l3: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let (n, k) = l1.shape().dims2()?;
+        let (kw, m) = l2.shape().dims2()?;
+        let mb = l3.shape().dims1()?;
+        if k != kw || m != mb || s1.dtype() != s2.dtype() || s1.dtype() != s3.dtype() {
+            candle_core::bail!("linear: x {n}×{k}, w {kw}×{m}, b {mb}");
+        }
+        with_real!(s1.dtype(), T, {
+            let (x, w, b) = (
+                contiguous::<T>(s1, l1)?,
+                contiguous::<T>(s2, l2)?,
+                contiguous::<T>(s3, l3)?,
+            );
+            let out = forward(x, w, b, n, k, m, self.relu);
+            Ok((T::to_cpu_storage_owned(out), Shape::from((n, m))))
+        })
+    }
+
+    fn bwd(
+        &self,
+        x: &Tensor,
+        w: &Tensor,
+        b: &Tensor,
+        res: &Tensor,
+        grad: &Tensor,
+    ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
+        let (n, k) = x.dims2()?;
+        let m = w.dim(1)?;
+        with_real!(x.dtype(), T, {
+            let (dx, dw, db) = backward(
+                &to_vec::<T>(x)?,
+                &to_vec::<T>(w)?,
+                &to_vec::<T>(res)?,
+                &to_vec::<T>(grad)?,
+                n,
+                k,
+                m,
+                self.relu,
+            );
+            Ok((
+                Some(Tensor::from_vec(dx, (n, k), x.device())?),
+                Some(Tensor::from_vec(dw, (k, m), w.device())?),
+                Some(Tensor::from_vec(db, m, b.device())?),
+            ))
+        })
+    }
+}
+
+/// `relu?(x·w + b)` as one op.
+pub fn linear(x: &Tensor, w: &Tensor, b: &Tensor, relu: bool) -> Result<Tensor> {
+    x.contiguous()?
+        .apply_op3(&w.contiguous()?, &b.contiguous()?, Linear { relu })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use candle_core::{Device, Var};
+    use rand::{Rng, SeedableRng};
+
+    #[test]
+    fn linear_matches_composed_ops_values_and_gradients() -> Result<()> {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(31);
+        let dev = Device::Cpu;
+        // More rows than one block, so the blocked paths are exercised.
+        let (n, k, m) = (BLOCK_ROWS + 37, 5, 4);
+        let mut rand_var = |shape: &[usize]| -> Result<Var> {
+            let v: Vec<f64> = (0..shape.iter().product())
+                .map(|_| rng.random_range(-1.0..1.0))
+                .collect();
+            Var::from_tensor(&Tensor::from_vec(v, shape, &dev)?)
+        };
+        let (x, w, b) = (rand_var(&[n, k])?, rand_var(&[k, m])?, rand_var(&[m])?);
+        let g = Tensor::randn(0f64, 1.0, (n, m), &dev)?;
+        for relu in [false, true] {
+            let fused = linear(x.as_tensor(), w.as_tensor(), b.as_tensor(), relu)?;
+            let mut composed = x
+                .as_tensor()
+                .matmul(w.as_tensor())?
+                .broadcast_add(b.as_tensor())?;
+            if relu {
+                composed = composed.relu()?;
+            }
+            let diff = (&fused - &composed)?.abs()?.max_all()?.to_scalar::<f64>()?;
+            assert!(diff < 1e-12, "values {diff}");
+            let gf = (fused * &g)?.sum_all()?.backward()?;
+            let gc = (composed * &g)?.sum_all()?.backward()?;
+            for v in [&x, &w, &b] {
+                let a = gf.get(v.as_tensor()).unwrap();
+                let c = gc.get(v.as_tensor()).unwrap();
+                let diff = (a - c)?.abs()?.max_all()?.to_scalar::<f64>()?;
+                assert!(diff < 1e-10, "gradient {diff}");
+            }
+        }
+        Ok(())
+    }
+
+    #[test]
+    fn linear_gradient_matches_finite_differences() -> Result<()> {
+        let dev = Device::Cpu;
+        let x = Var::from_tensor(&Tensor::randn(0f64, 1.0, (6, 3), &dev)?)?;
+        let w = Var::from_tensor(&Tensor::randn(0f64, 1.0, (3, 4), &dev)?)?;
+        let b = Var::from_tensor(&Tensor::randn(0f64, 1.0, 4, &dev)?)?;
+        let g = Tensor::randn(0f64, 1.0, (6, 4), &dev)?;
+        let loss = |x: &Tensor, w: &Tensor| -> Result<f64> {
+            (linear(x, w, b.as_tensor(), true)? * &g)?
+                .sum_all()?
+                .to_scalar::<f64>()
+        };
+        let grads = (linear(x.as_tensor(), w.as_tensor(), b.as_tensor(), true)? * &g)?
+            .sum_all()?
+            .backward()?;
+        let eps = 1e-6;
+        for (var, other_is_x) in [(&x, false), (&w, true)] {
+            let an = to_vec::<f64>(grads.get(var.as_tensor()).unwrap())?;
+            let base = to_vec::<f64>(var.as_tensor())?;
+            for idx in 0..base.len() {
+                let shifted = |d: f64| -> Result<Tensor> {
+                    let mut v = base.clone();
+                    v[idx] += d;
+                    Tensor::from_vec(v, var.as_tensor().shape(), &dev)
+                };
+                let (p, m) = (shifted(eps)?, shifted(-eps)?);
+                let fd = if other_is_x {
+                    (loss(x.as_tensor(), &p)? - loss(x.as_tensor(), &m)?) / (2.0 * eps)
+                } else {
+                    (loss(&p, w.as_tensor())? - loss(&m, w.as_tensor())?) / (2.0 * eps)
+                };
+                assert!((fd - an[idx]).abs() < 1e-6, "{fd} vs {}", an[idx]);
+            }
+        }
+        Ok(())
+    }
+}
