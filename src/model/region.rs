@@ -12,6 +12,8 @@ use crate::geometry::{Matrix3, Point3, Vector3};
 
 use std::hash::BuildHasherDefault;
 
+use rayon::prelude::*;
+
 use super::sparse::{VoxelHasher, VoxelMap, pack_key};
 
 /// The cylinder's radius and axial range (m).
@@ -83,11 +85,16 @@ impl QueryVoxels {
         cyl: &Cylinder,
         v: f32,
     ) -> Self {
-        let mut keys = Vec::new();
-        for (p, r) in points.iter().zip(rotations) {
-            cyl.for_each_cell(p, r, v, |k| keys.push(k));
-        }
-        keys.sort_unstable();
+        let mut keys: Vec<[i32; 3]> = points
+            .par_iter()
+            .zip(rotations.par_iter())
+            .flat_map_iter(|(p, r)| {
+                let mut cells = Vec::new();
+                cyl.for_each_cell(p, r, v, |k| cells.push(k));
+                cells
+            })
+            .collect();
+        keys.par_sort_unstable();
         keys.dedup();
         Self::from_keys(keys, v)
     }
@@ -185,7 +192,7 @@ pub fn nearest_points(points: &[Point3], queries: &[Point3], cell: f32) -> Vec<u
         best.is_none_or(|(bd, bi)| d < bd || (d == bd && i < bi))
     };
     queries
-        .iter()
+        .par_iter()
         .map(|q| {
             let k = key(q);
             let mut best: Option<(f32, u32)> = None;

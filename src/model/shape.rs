@@ -21,6 +21,7 @@
 //! its embedding, through a shared MLP and a max over the group.
 
 use candle_core::{DType, Device, Result, Tensor};
+use rayon::prelude::*;
 
 use super::config::SetAbstraction;
 use super::params::{Builder, Mlp};
@@ -52,47 +53,57 @@ pub fn select_shape_points(
     shape_points: usize,
     key_points: usize,
 ) {
-    let mut inside = Vec::new();
-    let mut chosen_rows = Vec::with_capacity(shape_points);
-    for (g, rot) in grasp_points.iter().zip(rotations) {
-        queries.in_cylinder(g, rot, cyl, &mut inside);
-        let occupied: Vec<u32> = inside
-            .iter()
-            .copied()
-            .filter(|&r| probability[r as usize] >= threshold)
-            .collect();
-        chosen_rows.clear();
-        if !occupied.is_empty() {
-            let fps = farthest_point_sampling(&queries.centres, &occupied, shape_points, 0);
-            chosen_rows.extend_from_slice(&fps);
-        } else if !inside.is_empty() {
-            let mut by_prob = inside.clone();
-            by_prob.sort_by(|&a, &b| {
-                probability[b as usize]
-                    .total_cmp(&probability[a as usize])
-                    .then(a.cmp(&b))
-            });
-            by_prob.truncate(shape_points);
-            chosen_rows.extend_from_slice(&by_prob);
-        } else if let Some(r) = queries.nearest(g) {
-            chosen_rows.push(r);
-        }
-        let rt = rot.transpose();
-        for j in 0..shape_points {
-            let (local, row) = match chosen_rows.get(j % chosen_rows.len().max(1)) {
-                Some(&r) => (
-                    Point3::from(rt * (queries.centres[r as usize] - g) / cyl.radius),
-                    r + row_offset,
-                ),
-                // No query voxel in the whole cloud: a zero point with row 0
-                // (the caller guarantees at least one query voxel per cloud).
-                None => (Point3::origin(), row_offset),
-            };
-            sel.local.push(local);
-            if j < key_points {
-                sel.key_rows.push(row);
+    // Regions are independent: select them in parallel, append in order.
+    let per_region: Vec<(Vec<Point3>, Vec<u32>)> = grasp_points
+        .par_iter()
+        .zip(rotations.par_iter())
+        .map(|(g, rot)| {
+            let mut inside = Vec::new();
+            queries.in_cylinder(g, rot, cyl, &mut inside);
+            let occupied: Vec<u32> = inside
+                .iter()
+                .copied()
+                .filter(|&r| probability[r as usize] >= threshold)
+                .collect();
+            let mut chosen_rows = Vec::with_capacity(shape_points);
+            if !occupied.is_empty() {
+                chosen_rows = farthest_point_sampling(&queries.centres, &occupied, shape_points, 0);
+            } else if !inside.is_empty() {
+                let mut by_prob = inside;
+                by_prob.sort_by(|&a, &b| {
+                    probability[b as usize]
+                        .total_cmp(&probability[a as usize])
+                        .then(a.cmp(&b))
+                });
+                by_prob.truncate(shape_points);
+                chosen_rows = by_prob;
+            } else if let Some(r) = queries.nearest(g) {
+                chosen_rows.push(r);
             }
-        }
+            let rt = rot.transpose();
+            let mut local = Vec::with_capacity(shape_points);
+            let mut keys = Vec::with_capacity(key_points);
+            for j in 0..shape_points {
+                let (p, row) = match chosen_rows.get(j % chosen_rows.len().max(1)) {
+                    Some(&r) => (
+                        Point3::from(rt * (queries.centres[r as usize] - g) / cyl.radius),
+                        r + row_offset,
+                    ),
+                    // No query voxel in the whole cloud: a zero point with row 0
+                    // (the caller guarantees at least one query voxel per cloud).
+                    None => (Point3::origin(), row_offset),
+                };
+                local.push(p);
+                if j < key_points {
+                    keys.push(row);
+                }
+            }
+            (local, keys)
+        })
+        .collect();
+    for (local, keys) in per_region {
+        sel.local.extend(local);
+        sel.key_rows.extend(keys);
     }
 }
 

@@ -22,6 +22,7 @@
 use std::sync::Arc;
 
 use candle_core::{DType, Device, Result, Tensor};
+use rayon::prelude::*;
 
 use super::bilinear::bilinear;
 use super::params::{Builder, Conv2d, Mlp};
@@ -187,25 +188,45 @@ impl TriPlane {
         let hw = h * h;
         let n_dst = 3 * b_n * k_n * hw;
         let frames: Vec<PlaneFrame> = clouds.iter().map(|c| PlaneFrame::of_cloud(c)).collect();
-        let mut pairs = Vec::with_capacity(point_voxel.len() * 3 * k_n);
-        let mut counts = vec![0f32; n_dst];
-        let mut global = 0;
+        // Destination cell of every (point, group, plane), in parallel; then a
+        // counting sort by cell (stable: point order breaks max ties).
+        let per_point = 3 * k_n;
+        let mut dst = vec![0u32; point_voxel.len() * per_point];
+        let mut start = 0;
         for (b, cloud) in clouds.iter().enumerate() {
-            for p in cloud.iter() {
-                let row = point_voxel[global];
-                global += 1;
-                for (k, rot) in self.rotations.iter().enumerate() {
-                    let n = frames[b].normalise(p, rot);
-                    for (i, &(a, c)) in PLANE_AXES.iter().enumerate() {
-                        let dst =
-                            ((i * b_n + b) * k_n + k) * hw + cell(n[c], h) * h + cell(n[a], h);
-                        pairs.push((row, dst as u32));
-                        counts[dst] += 1.0;
+            let seg = &mut dst[start * per_point..(start + cloud.len()) * per_point];
+            seg.par_chunks_mut(per_point)
+                .zip(cloud.par_iter())
+                .for_each(|(out, p)| {
+                    for (k, rot) in self.rotations.iter().enumerate() {
+                        let n = frames[b].normalise(p, rot);
+                        for (i, &(a, c)) in PLANE_AXES.iter().enumerate() {
+                            let cell_index = cell(n[c], h) * h + cell(n[a], h);
+                            out[k * 3 + i] = (((i * b_n + b) * k_n + k) * hw + cell_index) as u32;
+                        }
                     }
-                }
-            }
+                });
+            start += cloud.len();
         }
-        let pairs = Arc::new(ScatterPairs::new(pairs, n_dst));
+        let mut counts = vec![0f32; n_dst];
+        let mut first = vec![0usize; n_dst + 1];
+        for &d in &dst {
+            first[d as usize + 1] += 1;
+        }
+        for i in 0..n_dst {
+            counts[i] = first[i + 1] as f32;
+            first[i + 1] += first[i];
+        }
+        let mut sorted = vec![(0u32, 0u32); dst.len()];
+        for (j, &d) in dst.iter().enumerate() {
+            let slot = &mut first[d as usize];
+            sorted[*slot] = (point_voxel[j / per_point], d);
+            *slot += 1;
+        }
+        let pairs = Arc::new(ScatterPairs {
+            pairs: sorted,
+            n_dst,
+        });
         let pooled = scatter_max(voxel_features, &pairs)?;
         let cp = voxel_features.dim(1)?;
         let pooled = pooled.reshape((3, b_n * k_n, h, h, cp))?;
@@ -239,19 +260,29 @@ impl TriPlane {
     ) -> Result<Tensor> {
         let (b_n, k_n) = (queries.len(), self.k());
         let total: usize = queries.iter().map(|q| q.len()).sum();
-        let mut uv = Vec::with_capacity(total * 3 * k_n * 2);
-        let mut plane_of = Vec::with_capacity(total * 3 * k_n);
+        let per_query = 3 * k_n;
+        let mut uv = vec![0f32; total * per_query * 2];
+        let mut plane_of = vec![0u32; total * per_query];
+        let mut start = 0;
         for (b, qs) in queries.iter().enumerate() {
-            for p in qs.iter() {
-                for (k, rot) in self.rotations.iter().enumerate() {
-                    let n = planes.frames[b].normalise(p, rot);
-                    for (i, &(a, c)) in PLANE_AXES.iter().enumerate() {
-                        uv.push(n[a]);
-                        uv.push(n[c]);
-                        plane_of.push(((i * b_n + b) * k_n + k) as u32);
+            let uv_seg = &mut uv[start * per_query * 2..(start + qs.len()) * per_query * 2];
+            let po_seg = &mut plane_of[start * per_query..(start + qs.len()) * per_query];
+            uv_seg
+                .par_chunks_mut(per_query * 2)
+                .zip(po_seg.par_chunks_mut(per_query))
+                .zip(qs.par_iter())
+                .for_each(|((uv_out, po_out), p)| {
+                    for (k, rot) in self.rotations.iter().enumerate() {
+                        let n = planes.frames[b].normalise(p, rot);
+                        for (i, &(a, c)) in PLANE_AXES.iter().enumerate() {
+                            let s = k * 3 + i;
+                            uv_out[2 * s] = n[a];
+                            uv_out[2 * s + 1] = n[c];
+                            po_out[s] = ((i * b_n + b) * k_n + k) as u32;
+                        }
                     }
-                }
-            }
+                });
+            start += qs.len();
         }
         let uv = Tensor::from_vec(uv, (total, 3 * k_n, 2), &Device::Cpu)?.to_dtype(dtype)?;
         // Ẽ1's first layer is linear in the concatenated samples, and sampling
