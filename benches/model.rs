@@ -15,7 +15,7 @@ use std::time::Instant;
 
 use candle_core::{D, DType, Device, Tensor};
 use occugrasp::geometry::Point3;
-use occugrasp::model::approach::{fibonacci_views, rotation_from_approach};
+use occugrasp::grasp::views::{fibonacci_view, rotation_from_approach};
 use occugrasp::model::{Config, GraspNet, Mode, Variant, synthetic};
 
 fn median(v: &mut [f64]) -> f64 {
@@ -67,7 +67,8 @@ fn bench_inference(net: &GraspNet, cloud: &[Point3], runs: usize) -> anyhow::Res
 }
 
 fn bench_training_step(net: &GraspNet, cloud: &[Point3], runs: usize) -> anyhow::Result<()> {
-    let views = fibonacci_views(net.config().num_views);
+    let n = net.config().num_views;
+    let views: Vec<_> = (0..n).map(|i| fibonacci_view(i, n)).collect();
     let mut times = Vec::with_capacity(runs);
     for i in 0..runs + 1 {
         let t = Instant::now();

@@ -15,7 +15,6 @@
 //! - [`weights`]: safetensors IO; [`flops`]: the FLOP estimate.
 //! - [`synthetic`]: a table-and-objects cloud for benchmarks and tests.
 
-pub mod approach;
 pub mod backbone;
 pub mod bilinear;
 pub mod config;

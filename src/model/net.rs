@@ -29,19 +29,21 @@ use std::time::Instant;
 use anyhow::Context;
 use candle_core::{D, DType, Device, Tensor, Var};
 use rand::{Rng, SeedableRng};
+use rayon::prelude::*;
 
-use super::approach::{fibonacci_views, rotation_from_approach};
 use super::backbone::{Backbone, SparseGeometry};
 use super::config::{Config, Variant};
 use super::output::{Inference, Occupancy};
 use super::params::{Builder, Dense, Mlp, Mode};
-use super::region::{Cylinder, QueryVoxels, nearest_points};
+use super::region::{Cylinder, QueryVoxels};
 use super::scatter_max::group_max;
 use super::shape::{ShapeEncoder, ShapeSelection, crop_grasp_points, select_shape_points};
 use super::sparse::MAX_BATCH;
 use super::triplane::{EncodedPlanes, TriPlane};
 use crate::geometry::fps::farthest_point_sampling;
+use crate::geometry::neighbors::PointGrid;
 use crate::geometry::{Matrix3, Point3, Vector3};
+use crate::grasp::views::{fibonacci_view, rotation_from_approach};
 use crate::grasp::{GRASP_HEIGHT, Grasp, MAX_WIDTH};
 
 /// Grasp points of one cloud (indices into it). Rule, deterministic in `seed`:
@@ -256,7 +258,9 @@ impl GraspNet {
             &[c.head_hidden, grasp_out],
             false,
         )?;
-        let views = fibonacci_views(c.num_views);
+        let views = (0..c.num_views)
+            .map(|i| fibonacci_view(i, c.num_views))
+            .collect();
         let vars = root.into_vars();
         Ok(Self {
             config,
@@ -549,7 +553,12 @@ impl GraspNet {
                 .config
                 .cylinder_radius
                 .hypot(self.config.cylinder_min.abs().max(self.config.cylinder_max));
-            let near = nearest_points(gp, &q.centres, reach + q.voxel_size);
+            let grid = PointGrid::new(gp.clone(), reach + q.voxel_size);
+            let near: Vec<u32> = q
+                .centres
+                .par_iter()
+                .map(|c| grid.nearest(c).map_or(0, |(j, _)| j))
+                .collect();
             for (c, &j) in q.centres.iter().zip(&near) {
                 let g = &gp[j as usize];
                 nearest.push(seed_offset + j);

@@ -10,11 +10,9 @@
 
 use crate::geometry::{Matrix3, Point3, Vector3};
 
-use std::hash::BuildHasherDefault;
-
 use rayon::prelude::*;
 
-use super::sparse::{VoxelHasher, VoxelMap, pack_key};
+use crate::geometry::voxel::{VoxelMap, voxel_centre, voxel_key};
 
 /// The cylinder's radius and axial range (m).
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -74,7 +72,7 @@ pub struct QueryVoxels {
     /// Cell centres, same order.
     pub centres: Vec<Point3>,
     /// Key to row.
-    pub index: VoxelMap,
+    pub index: VoxelMap<u32>,
 }
 
 impl QueryVoxels {
@@ -102,23 +100,17 @@ impl QueryVoxels {
     /// Query voxels at the cells containing the given centres (training: a
     /// sampled subset of the region chosen by the caller).
     pub fn from_centres(centres: &[Point3], v: f32) -> Self {
-        let mut keys: Vec<[i32; 3]> = centres
-            .iter()
-            .map(|c| [c.x, c.y, c.z].map(|x| (x / v).floor() as i32))
-            .collect();
+        let mut keys: Vec<[i32; 3]> = centres.iter().map(|c| voxel_key(c, v)).collect();
         keys.sort_unstable();
         keys.dedup();
         Self::from_keys(keys, v)
     }
 
     fn from_keys(keys: Vec<[i32; 3]>, v: f32) -> Self {
-        let centres = keys
-            .iter()
-            .map(|k| Point3::from(k.map(|i| (i as f32 + 0.5) * v)))
-            .collect();
+        let centres = keys.iter().map(|&k| voxel_centre(k, v)).collect();
         let mut index = VoxelMap::with_capacity_and_hasher(keys.len(), Default::default());
         for (row, k) in keys.iter().enumerate() {
-            index.insert(pack_key(0, *k), row as u32);
+            index.insert(*k, row as u32);
         }
         Self {
             voxel_size: v,
@@ -143,7 +135,7 @@ impl QueryVoxels {
     pub fn in_cylinder(&self, centre: &Point3, rot: &Matrix3, cyl: &Cylinder, out: &mut Vec<u32>) {
         out.clear();
         cyl.for_each_cell(centre, rot, self.voxel_size, |k| {
-            if let Some(&row) = self.index.get(&pack_key(0, k)) {
+            if let Some(&row) = self.index.get(&k) {
                 out.push(row);
             }
         });
@@ -163,75 +155,10 @@ impl QueryVoxels {
     }
 }
 
-/// For each query point, the index of the nearest of `points` (ties: lower
-/// index). A uniform grid of edge `cell` answers from the 27 cells around the
-/// query when a point lies within `cell` (always, for query voxels and the
-/// grasp points whose cylinders made them, when `cell` ≥ the cylinder's
-/// reach); farther queries fall back to a full scan. `points` must not be empty.
-pub fn nearest_points(points: &[Point3], queries: &[Point3], cell: f32) -> Vec<u32> {
-    let key = |p: &Point3| [p.x, p.y, p.z].map(|v| (v / cell).floor() as i32);
-    // Points sorted by cell; the map gives each occupied cell's range.
-    let mut order: Vec<(u64, u32)> = points
-        .iter()
-        .enumerate()
-        .map(|(i, p)| (pack_key(0, key(p)), i as u32))
-        .collect();
-    order.sort_unstable();
-    let mut cells: std::collections::HashMap<u64, (u32, u32), BuildHasherDefault<VoxelHasher>> =
-        std::collections::HashMap::with_capacity_and_hasher(order.len(), Default::default());
-    let mut start = 0;
-    while start < order.len() {
-        let mut end = start + 1;
-        while end < order.len() && order[end].0 == order[start].0 {
-            end += 1;
-        }
-        cells.insert(order[start].0, (start as u32, end as u32));
-        start = end;
-    }
-    let closer = |best: Option<(f32, u32)>, d: f32, i: u32| {
-        best.is_none_or(|(bd, bi)| d < bd || (d == bd && i < bi))
-    };
-    queries
-        .par_iter()
-        .map(|q| {
-            let k = key(q);
-            let mut best: Option<(f32, u32)> = None;
-            for dx in -1..=1 {
-                for dy in -1..=1 {
-                    for dz in -1..=1 {
-                        let c = pack_key(0, [k[0] + dx, k[1] + dy, k[2] + dz]);
-                        if let Some(&(lo, hi)) = cells.get(&c) {
-                            for &(_, i) in &order[lo as usize..hi as usize] {
-                                let d = (points[i as usize] - q).norm_squared();
-                                if closer(best, d, i) {
-                                    best = Some((d, i));
-                                }
-                            }
-                        }
-                    }
-                }
-            }
-            match best {
-                Some((d, i)) if d <= cell * cell => i,
-                _ => {
-                    let mut best: Option<(f32, u32)> = None;
-                    for (i, p) in points.iter().enumerate() {
-                        let d = (p - q).norm_squared();
-                        if closer(best, d, i as u32) {
-                            best = Some((d, i as u32));
-                        }
-                    }
-                    best.map_or(0, |(_, i)| i)
-                }
-            }
-        })
-        .collect()
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::model::approach::rotation_from_approach;
+    use crate::grasp::views::rotation_from_approach;
 
     #[test]
     fn cylinder_cells_are_exactly_the_centres_inside() {
@@ -265,28 +192,5 @@ mod tests {
         assert_eq!(got, expect);
         // π r² (d_max − d_min) / v³ ≈ 393 cells.
         assert!((350..440).contains(&got.len()), "{}", got.len());
-    }
-
-    #[test]
-    fn nearest_points_match_brute_force() {
-        use rand::{Rng, SeedableRng};
-        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(2);
-        let mut pt = || {
-            Point3::new(
-                rng.random_range(-0.3..0.3),
-                rng.random_range(-0.3..0.3),
-                rng.random_range(0.4..0.6),
-            )
-        };
-        let points: Vec<Point3> = (0..200).map(|_| pt()).collect();
-        let queries: Vec<Point3> = (0..500).map(|_| pt()).collect();
-        let got = nearest_points(&points, &queries, 0.07);
-        for (q, &g) in queries.iter().zip(&got) {
-            let best = points
-                .iter()
-                .map(|p| (p - q).norm_squared())
-                .fold(f32::INFINITY, f32::min);
-            assert_eq!((points[g as usize] - q).norm_squared(), best);
-        }
     }
 }

@@ -17,39 +17,21 @@
 //! the transposed map) and `dW_k = X_kᵀ · dY_k`, one gemm per offset.
 
 use std::collections::HashMap;
-use std::hash::{BuildHasherDefault, Hasher};
+use std::hash::BuildHasherDefault;
 use std::sync::Arc;
 
 use candle_core::backend::BackendStorage;
 use candle_core::{CpuStorage, CustomOp2, Layout, Result, Shape, Tensor, WithDType};
 use rayon::prelude::*;
 
+use crate::geometry::voxel::VoxelHasher;
+
 use super::kernels::{
     MatRef, Real, contiguous, matmul, same_dtype, split_ranges, to_vec, with_real,
 };
 
-/// Multiplicative hash for packed voxel keys (std's SipHash is 5× slower here
-/// and the keys are not attacker-chosen in a way that matters for a local map).
-#[derive(Default, Clone, Copy)]
-pub struct VoxelHasher(u64);
-
-impl Hasher for VoxelHasher {
-    fn finish(&self) -> u64 {
-        self.0
-    }
-    fn write(&mut self, bytes: &[u8]) {
-        for &b in bytes {
-            self.0 = (self.0.rotate_left(5) ^ u64::from(b)).wrapping_mul(0x51_7c_c1_b7_27_22_0a_95);
-        }
-    }
-    fn write_u64(&mut self, v: u64) {
-        self.0 = (v ^ (v >> 29)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
-        self.0 ^= self.0 >> 32;
-    }
-}
-
-/// Hash map from packed voxel key to row index.
-pub type VoxelMap = HashMap<u64, u32, BuildHasherDefault<VoxelHasher>>;
+/// Hash map from packed voxel key (batch included) to row.
+pub type SiteMap = HashMap<u64, u32, BuildHasherDefault<VoxelHasher>>;
 
 const COORD_BITS: u32 = 18;
 const COORD_LIMIT: i32 = 1 << (COORD_BITS - 1);
@@ -72,12 +54,12 @@ pub struct VoxelLevel {
     /// (batch, [x, y, z]) per voxel, sorted by packed key.
     pub coords: Vec<(u32, [i32; 3])>,
     /// Packed key to row.
-    pub index: VoxelMap,
+    pub index: SiteMap,
 }
 
 impl VoxelLevel {
     fn from_sorted(coords: Vec<(u32, [i32; 3])>) -> Self {
-        let mut index = VoxelMap::with_capacity_and_hasher(coords.len(), Default::default());
+        let mut index = SiteMap::with_capacity_and_hasher(coords.len(), Default::default());
         for (row, &(b, c)) in coords.iter().enumerate() {
             index.insert(pack_key(b, c), row as u32);
         }

@@ -6,6 +6,7 @@ use candle_core::{DType, Device, Tensor};
 use super::synthetic::table_scene;
 use super::{Config, GraspNet, Inference, Mode, Variant};
 use crate::geometry::{Matrix3, Point3};
+use crate::grasp::views::{fibonacci_view, rotation_from_approach};
 
 /// An edit applied to the (name, tensor) list before a file is rewritten.
 type Edit<'a> = dyn Fn(&mut Vec<(String, Tensor)>) + 'a;
@@ -174,13 +175,14 @@ fn weights_round_trip_and_mismatches_name_the_tensor() -> anyhow::Result<()> {
 fn training_loss(net: &GraspNet, cloud: &[Point3], weights_seed: u64) -> anyhow::Result<Tensor> {
     let s1 = net.forward_stage1(&[cloud], 4, Mode::Train)?;
     let rotations: Vec<Matrix3> = {
-        let views = super::approach::fibonacci_views(net.config().num_views);
+        let n = net.config().num_views;
+        let views: Vec<_> = (0..n).map(|i| fibonacci_view(i, n)).collect();
         let best = s1
             .view_scores
             .argmax(candle_core::D::Minus1)?
             .to_vec1::<u32>()?;
         best.iter()
-            .map(|&v| super::approach::rotation_from_approach(&-views[v as usize], 0.0))
+            .map(|&v| rotation_from_approach(&-views[v as usize], 0.0))
             .collect()
     };
     let region = net.local_region(&s1.grasp_points[0], &rotations);
