@@ -24,6 +24,10 @@ pub struct Options {
     /// Only write the checkpoint's weights to this file (compact, f16), then exit.
     #[arg(long, value_name = "WEIGHTS")]
     pub export: Option<PathBuf>,
+    /// Only print the AP of this weight file on the fixed seeded scene of the
+    /// shipped-weights test (2 views), then exit.
+    #[arg(long, value_name = "WEIGHTS")]
+    pub fixed_scene_ap: Option<PathBuf>,
     /// Continue from `RUN_DIR/last.safetensors` (same settings required).
     #[arg(long)]
     pub resume: bool,
@@ -92,6 +96,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     if args.plot {
         let out = crate::train::curves::plot_run(&args.run_dir, None)?;
         println!("wrote {}", out.display());
+        return Ok(());
+    }
+    if let Some(weights) = &args.fixed_scene_ap {
+        let ap = crate::train::shipped::fixed_scene_ap(weights, 2)?;
+        println!("{}: fixed-scene AP {ap:.3}", weights.display());
         return Ok(());
     }
     crate::train::session::run(&args)

@@ -79,33 +79,43 @@ pub fn fixed_scene_ap(weights: &Path, views: usize) -> anyhow::Result<f64> {
     Ok(100.0 * ap.ap())
 }
 
+/// The AP floor a model card states, from its line
+/// `fixed-scene AP floor: <number>` (the measured AP minus a margin).
+pub fn card_floor(card: &str) -> Option<f64> {
+    card.lines().find_map(|line| {
+        line.split_once("fixed-scene AP floor:")
+            .and_then(|(_, v)| v.trim().trim_matches('*').trim().parse().ok())
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
 
-    /// Measured AP of each shipped file on the fixed scene, and the floor
-    /// each test holds it to (measurement minus a margin for float drift).
-    const SHIPPED: [(&str, f64, f64); 2] = [
-        ("models/occugrasp-cpu.safetensors", MEASURED_FULL, 0.5),
-        (
-            "models/occugrasp-cpu-noocc.safetensors",
-            MEASURED_NOOCC,
-            0.5,
-        ),
-    ];
-    const MEASURED_FULL: f64 = 0.0;
-    const MEASURED_NOOCC: f64 = 0.0;
+    #[test]
+    fn card_floor_reads_the_stated_line() {
+        assert_eq!(
+            card_floor("# card\n- fixed-scene AP floor: 1.25\n"),
+            Some(1.25)
+        );
+        assert_eq!(card_floor("no floor here"), None);
+    }
 
+    /// Each shipped file loads and keeps the fixed-scene AP its model card
+    /// states as the floor (measurement minus margin, written by the trainer).
     #[test]
     fn shipped_weights_load_and_keep_their_fixed_scene_ap() {
-        for (file, measured, margin) in SHIPPED {
-            let path = Path::new(env!("CARGO_MANIFEST_DIR")).join(file);
-            let ap = fixed_scene_ap(&path, 2).unwrap();
-            println!("{file}: fixed-scene AP {ap:.3} (measured {measured:.3})");
+        let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("models");
+        for name in ["occugrasp-cpu", "occugrasp-cpu-noocc"] {
+            let weights = root.join(format!("{name}.safetensors"));
+            let card = std::fs::read_to_string(root.join(format!("{name}.md"))).unwrap();
+            let floor = card_floor(&card)
+                .unwrap_or_else(|| panic!("{name}.md states no fixed-scene AP floor"));
+            let ap = fixed_scene_ap(&weights, 2).unwrap();
+            println!("{name}: fixed-scene AP {ap:.3}, floor {floor:.3}");
             assert!(
-                ap >= measured - margin,
-                "{file}: AP {ap:.3} below the floor {:.3}",
-                measured - margin
+                ap >= floor,
+                "{name}: fixed-scene AP {ap:.3} below the floor {floor:.3}"
             );
         }
     }
