@@ -64,7 +64,7 @@ impl GraspSource for ModelPlanner<'_> {
     }
 }
 
-/// AP, AP_0.8, AP_0.4 (×100, as GraspNet reports them) and, for the full
+/// AP, AP_0.8, AP_0.4 (in %, as the evaluator reports them) and, for the full
 /// model, IoU and F1 of the first `views` views of `split`.
 pub fn validate(net: &GraspNet, split: &SplitData, views: usize) -> anyhow::Result<Figures> {
     let mut planner = ModelPlanner { net, seed: 0 };
@@ -76,9 +76,9 @@ pub fn validate(net: &GraspNet, split: &SplitData, views: usize) -> anyhow::Resu
         &|| {},
     )?;
     let mut figures = vec![
-        ("ap".to_string(), 100.0 * r.ap.ap()),
-        ("ap_0.8".to_string(), 100.0 * r.ap.ap_at(0.8)),
-        ("ap_0.4".to_string(), 100.0 * r.ap.ap_at(0.4)),
+        ("ap".to_string(), r.ap.ap()),
+        ("ap_0.8".to_string(), r.ap.ap_at(0.8)),
+        ("ap_0.4".to_string(), r.ap.ap_at(0.4)),
     ];
     if net.config().variant == Variant::Full {
         figures.push(("iou".to_string(), r.occupancy.iou()));

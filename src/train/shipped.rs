@@ -25,8 +25,10 @@ use crate::synth::render::{
 };
 use crate::synth::scene::{Scene, SceneSpec};
 
-/// GraspNet AP (×100) of the model in `weights` on `views` fixed seeded
-/// views of one scene of seen-split objects (library seed 7, scene seed 11).
+/// GraspNet AP (in %, as the evaluator reports it) of the model in `weights`
+/// on `views` fixed seeded views of one scene of seen-split objects (library
+/// seed 7, scene seed 11). Fails when the file does not load or a view does
+/// not decode to one finite, in-range grasp per grasp point.
 pub fn fixed_scene_ap(weights: &Path, views: usize) -> anyhow::Result<f64> {
     let net = GraspNet::load(weights).with_context(|| format!("loading {}", weights.display()))?;
     let models = library(Split::Seen, 8, 7);
@@ -76,7 +78,7 @@ pub fn fixed_scene_ap(weights: &Path, views: usize) -> anyhow::Result<f64> {
         };
         ap.add(&judge.score(&inference.grasps).precision);
     }
-    Ok(100.0 * ap.ap())
+    Ok(ap.ap())
 }
 
 /// The AP floor a model card states, from its line
