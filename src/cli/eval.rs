@@ -1,7 +1,7 @@
 //! `occugrasp eval`: GraspNet AP (and occupancy IoU / F1) of a planner on one
 //! or more stored splits of the synthetic benchmark.
 
-use crate::eval::planners::{GraspFiles, GraspSource, Oracle, RandomPlanner};
+use crate::eval::planners::{GraspFiles, GraspSource, ModelPlanner, Oracle, RandomPlanner};
 use crate::eval::run::{SplitResult, evaluate_dataset};
 use crate::synth::dataset::read_manifest;
 use crate::synth::library::{LibrarySource, SplitArg};
@@ -19,6 +19,8 @@ pub enum PlannerArg {
     Random,
     /// Grasp files from --grasps.
     Files,
+    /// The network from --weights, in process.
+    Model,
 }
 
 /// Arguments of `occugrasp eval`.
@@ -35,6 +37,9 @@ pub struct Args {
     /// `--planner files`.
     #[arg(long)]
     pub grasps: Option<PathBuf>,
+    /// Weight file of `--planner model` (safetensors written by training).
+    #[arg(long)]
+    pub weights: Option<PathBuf>,
     /// Most views scored per split.
     #[arg(long, default_value_t = usize::MAX)]
     pub views: usize,
@@ -87,6 +92,16 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 count: args.random_grasps,
                 seed: args.seed,
             }),
+            (PlannerArg::Model, None) => {
+                let path = args
+                    .weights
+                    .as_ref()
+                    .context("--planner model needs --weights FILE")?;
+                Box::new(ModelPlanner {
+                    net: crate::model::net::GraspNet::load(path)?,
+                    seed: args.seed,
+                })
+            }
         };
         let total = (manifest.scenes * manifest.views).min(args.views);
         let bar = if args.json {

@@ -216,3 +216,43 @@ impl GraspSource for GraspFiles {
         })
     }
 }
+
+/// The network, in process: each view's cropped cloud is sampled to the
+/// model's `num_points` (without replacement, padded with random repeats when
+/// short, as GSNet does), then `GraspNet::infer` gives grasps and, for the
+/// full variant, the occupancy of its query voxels (scored as IoU / F1).
+pub struct ModelPlanner {
+    /// The loaded network.
+    pub net: crate::model::net::GraspNet,
+    /// Seed of the point sampling and of the model's FPS.
+    pub seed: u64,
+}
+
+impl GraspSource for ModelPlanner {
+    fn name(&self) -> String {
+        format!("model:{}", self.net.config().preset)
+    }
+
+    fn plan(&mut self, view: &ViewInput) -> anyhow::Result<Inference> {
+        let points = &view.cloud.points;
+        anyhow::ensure!(
+            !points.is_empty(),
+            "scene {} view {}: empty cloud",
+            view.scene_index,
+            view.view_index
+        );
+        let seed = self.seed ^ ((view.scene_index as u64) << 20) ^ view.view_index as u64;
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let n = self.net.config().num_points;
+        let mut order: Vec<usize> = (0..points.len()).collect();
+        order.shuffle(&mut rng);
+        order.truncate(n);
+        while order.len() < n {
+            order.push(rng.random_range(0..points.len()));
+        }
+        let sampled: Vec<Point3> = order.iter().map(|&i| points[i]).collect();
+        let mut out = self.net.infer(&[&sampled], seed)?;
+        out.pop()
+            .ok_or_else(|| anyhow::anyhow!("the model returned no result"))
+    }
+}

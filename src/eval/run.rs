@@ -107,3 +107,41 @@ pub fn evaluate_dataset(
     }
     Ok(result)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::eval::planners::{ModelPlanner, Oracle, RandomPlanner};
+    use crate::synth::dataset::generate_all;
+    use crate::synth::dataset::tests::{ToySource, toy_manifest};
+
+    #[test]
+    fn planners_run_end_to_end_on_a_stored_split() {
+        let dir = std::env::temp_dir().join(format!("occugrasp-eval-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let source = ToySource::new();
+        let manifest = crate::synth::dataset::Manifest {
+            scenes: 1,
+            ..toy_manifest()
+        };
+        generate_all(&dir, &source, &manifest, || {}).unwrap();
+        let mut oracle = Oracle {
+            per_object: 100,
+            seed: 0,
+        };
+        let r = evaluate_dataset(&dir, &source, &mut oracle, 10, &|| {}).unwrap();
+        assert_eq!(r.ap.views(), 1);
+        assert_eq!(r.occupancy_views, 0);
+        let mut random = RandomPlanner { count: 64, seed: 0 };
+        let rr = evaluate_dataset(&dir, &source, &mut random, 10, &|| {}).unwrap();
+        assert!(rr.ap.ap() <= r.ap.ap());
+        let net =
+            crate::model::net::GraspNet::new(crate::model::config::Config::tiny(), 0).unwrap();
+        let mut model = ModelPlanner { net, seed: 0 };
+        let m = evaluate_dataset(&dir, &source, &mut model, 10, &|| {}).unwrap();
+        assert_eq!(m.ap.views(), 1);
+        assert_eq!(m.occupancy_views, 1);
+        assert!(m.occupancy.total() > 0);
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+}
