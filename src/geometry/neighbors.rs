@@ -6,6 +6,8 @@
 //! centimetres), so a grid with a cell near that scale answers in a handful of
 //! cell visits, builds in one sort, and stores nothing but a permutation.
 
+use std::ops::ControlFlow;
+
 use super::voxel::{VoxelKey, VoxelMap, voxel_key};
 use super::{Point3, Vector3};
 
@@ -181,38 +183,53 @@ impl PointGrid {
     /// Calls `visit(index, point)` for every point inside the axis-aligned box
     /// `[lo, hi]` (inclusive bounds; callers apply their own strict tests).
     pub fn for_each_in_box(&self, lo: &Point3, hi: &Point3, mut visit: impl FnMut(u32, &Point3)) {
+        let _ = self.try_for_each_in_box(lo, hi, |i, p| {
+            visit(i, p);
+            ControlFlow::Continue(())
+        });
+    }
+
+    /// Like [`Self::for_each_in_box`], stopping as soon as `visit` breaks.
+    pub fn try_for_each_in_box(
+        &self,
+        lo: &Point3,
+        hi: &Point3,
+        mut visit: impl FnMut(u32, &Point3) -> ControlFlow<()>,
+    ) -> ControlFlow<()> {
         if self.points.is_empty() {
-            return;
+            return ControlFlow::Continue(());
         }
         let (klo, khi) = (voxel_key(lo, self.cell), voxel_key(hi, self.cell));
         let klo = [0, 1, 2].map(|a| klo[a].max(self.key_min[a]));
         let khi = [0, 1, 2].map(|a| khi[a].min(self.key_max[a]));
         let dense = matches!(self.cells, CellIndex::Dense { .. });
+        let mut scan = |(s, e): (usize, usize)| {
+            for k in s..e {
+                let p = &self.sorted[k];
+                if lo.x <= p.x
+                    && p.x <= hi.x
+                    && lo.y <= p.y
+                    && p.y <= hi.y
+                    && lo.z <= p.z
+                    && p.z <= hi.z
+                {
+                    visit(self.order[k], p)?;
+                }
+            }
+            ControlFlow::Continue(())
+        };
         for x in klo[0]..=khi[0] {
             for y in klo[1]..=khi[1] {
-                let mut scan = |(s, e): (usize, usize)| {
-                    for k in s..e {
-                        let p = &self.sorted[k];
-                        if lo.x <= p.x
-                            && p.x <= hi.x
-                            && lo.y <= p.y
-                            && p.y <= hi.y
-                            && lo.z <= p.z
-                            && p.z <= hi.z
-                        {
-                            visit(self.order[k], p);
-                        }
-                    }
-                };
                 if dense {
-                    scan(self.run(x, y, klo[2], khi[2]));
+                    scan(self.run(x, y, klo[2], khi[2]))?;
                 } else {
                     for z in klo[2]..=khi[2] {
-                        scan(self.run(x, y, z, z));
+                        scan(self.run(x, y, z, z))?;
                     }
                 }
             }
         }
+        ControlFlow::Continue(())
     }
 
     /// Calls `visit(index, squared_distance)` for every point with

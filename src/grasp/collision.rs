@@ -12,6 +12,8 @@
 //! region's volume in voxels exceeds the threshold; with the defaults
 //! (v = 0.01, w = 0.08) that is two or more points.
 
+use std::ops::ControlFlow;
+
 use super::Grasp;
 use crate::geometry::neighbors::PointGrid;
 use crate::geometry::voxel::voxel_downsample;
@@ -129,12 +131,18 @@ impl CollisionDetector {
         let centre = grasp.translation + grasp.rotation * local_centre;
         let half = grasp.rotation.abs() * local_half;
         let (lo, hi) = (Point3::from(centre - half), Point3::from(centre + half));
+        let v3 = c.voxel_size.powi(3);
+        let volume_finger = h * len * fw / v3;
+        let volume_bottom = h * (w + 2.0 * fw) * fw / v3;
+        let volume_shift = h * (w + 2.0 * fw) * d_app / v3;
+        let volume = 2.0 * volume_finger + volume_bottom + volume_shift;
+        let collides = |body: usize| body as f32 / (volume + 1e-6) > c.collision_threshold;
         let rt = grasp.rotation.transpose();
         let (mut body, mut inner) = (0usize, 0usize);
-        self.grid.for_each_in_box(&lo, &hi, |_, p| {
+        let scan = self.grid.try_for_each_in_box(&lo, &hi, |_, p| {
             let q = rt * (p.coords - grasp.translation);
             if !(-half_h < q.z && q.z < half_h) {
-                return;
+                return ControlFlow::Continue(());
             }
             let in_fingers_x = d - len < q.x && q.x < d;
             let in_span = -outer < q.y && q.y < outer;
@@ -144,16 +152,16 @@ impl CollisionDetector {
             let shifting = in_span && x_lo < q.x && q.x <= d - len - fw;
             if finger || bottom || shifting {
                 body += 1;
+                // The verdict cannot change once the threshold is passed.
+                if collides(body) {
+                    return ControlFlow::Break(());
+                }
             } else if in_fingers_x && -half_w <= q.y && q.y <= half_w {
                 inner += 1;
             }
+            ControlFlow::Continue(())
         });
-        let v3 = c.voxel_size.powi(3);
-        let volume_finger = h * len * fw / v3;
-        let volume_bottom = h * (w + 2.0 * fw) * fw / v3;
-        let volume_shift = h * (w + 2.0 * fw) * d_app / v3;
-        let volume = 2.0 * volume_finger + volume_bottom + volume_shift;
-        if body as f32 / (volume + 1e-6) > c.collision_threshold {
+        if scan.is_break() || collides(body) {
             return Some(Rejection::Points);
         }
         if let Some(empty) = c.empty_threshold
