@@ -8,7 +8,9 @@
 //! same process.
 //!
 //! Environment: `BENCH_RUNS` (default 15), `BENCH_PRESET` (default `cpu`),
-//! `BENCH_POINTS` (default 20000).
+//! `BENCH_POINTS` (default 20000), `BENCH_WEIGHTS` (a weight file to time
+//! instead of seeded presets: trained weights concentrate the grasp points,
+//! which shrinks the query region; seeded weights spread them, the worst case).
 
 use std::collections::BTreeMap;
 use std::time::Instant;
@@ -131,11 +133,18 @@ fn main() -> anyhow::Result<()> {
     println!("threads: rayon {}", rayon::current_num_threads());
     matmul_floor()?;
     let cloud = synthetic::table_scene(points, 0);
-    for variant in [Variant::Full, Variant::NoOccupancy] {
-        let net = GraspNet::new(Config::preset(&preset)?.with_variant(variant), 0)?;
+    let nets: Vec<GraspNet> = match std::env::var("BENCH_WEIGHTS") {
+        Ok(path) => vec![GraspNet::load(path)?],
+        Err(_) => [Variant::Full, Variant::NoOccupancy]
+            .into_iter()
+            .map(|v| GraspNet::new(Config::preset(&preset)?.with_variant(v), 0))
+            .collect::<anyhow::Result<_>>()?,
+    };
+    for net in &nets {
+        let (preset, variant) = (&net.config().preset, net.config().variant);
         println!("{preset}/{variant}: {} parameters", net.parameter_count());
-        bench_inference(&net, &cloud, runs)?;
-        bench_training_step(&net, &cloud, 3.min(runs))?;
+        bench_inference(net, &cloud, runs)?;
+        bench_training_step(net, &cloud, 3.min(runs))?;
     }
     Ok(())
 }

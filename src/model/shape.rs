@@ -4,9 +4,10 @@
 //! query voxels (p ≥ threshold) in gripper-frame coordinates divided by r go
 //! through four PointNet++ set-abstraction layers; the query features of a few
 //! of those voxels are max-pooled beside them. Selection rule, deterministic:
-//! the occupied voxels of the cylinder, FPS-ordered from the first in key
-//! order, the first `shape_points` kept and the list repeated cyclically when
-//! shorter. With no occupied voxel the cylinder's query voxels by descending
+//! the occupied voxels of the cylinder (thinned to every k-th in key order
+//! when more than 4 × `shape_points`, which bounds the FPS cost), FPS-ordered
+//! from the first, the first `shape_points` kept and the list repeated
+//! cyclically when shorter. With no occupied voxel the cylinder's query voxels by descending
 //! probability stand in; with no query voxel in the cylinder at all (possible
 //! after refinement turns it) the query voxel nearest the grasp point does.
 //! Set-abstraction centres are the first `centres` points of the previous
@@ -29,6 +30,9 @@ use super::region::{Cylinder, QueryVoxels};
 use super::scatter_max::group_max;
 use crate::geometry::fps::farthest_point_sampling;
 use crate::geometry::{Matrix3, Point3};
+
+/// FPS runs over at most this many times `shape_points` occupied voxels.
+const THIN_FACTOR: usize = 4;
 
 /// Selected shape points of every grasp region: local coordinates
 /// (`regions × shape_points`) and the global query rows of the key points
@@ -67,7 +71,11 @@ pub fn select_shape_points(
                 .collect();
             let mut chosen_rows = Vec::with_capacity(shape_points);
             if !occupied.is_empty() {
-                chosen_rows = farthest_point_sampling(&queries.centres, &occupied, shape_points, 0);
+                // Bound FPS work: thin large sets to every k-th voxel in key
+                // order (a uniform stride over a sorted grid stays spread).
+                let stride = occupied.len().div_ceil(THIN_FACTOR * shape_points).max(1);
+                let thinned: Vec<u32> = occupied.iter().copied().step_by(stride).collect();
+                chosen_rows = farthest_point_sampling(&queries.centres, &thinned, shape_points, 0);
             } else if !inside.is_empty() {
                 let mut by_prob = inside;
                 by_prob.sort_by(|&a, &b| {

@@ -281,3 +281,9 @@ fn full_training_forward_gradients_match_finite_differences() -> anyhow::Result<
     assert!(failures.is_empty(), "{}", failures.join("\n"));
     Ok(())
 }
+
+#[test]
+fn the_network_can_be_shared_across_threads() {
+    fn assert_send_sync<T: Send + Sync>() {}
+    assert_send_sync::<GraspNet>();
+}
