@@ -10,15 +10,16 @@
 //! leaves the set-abstraction counts/radii and MLP widths open; the values here
 //! are PointNet++-style choices, documented on the fields.
 //!
-//! `cpu` keeps every stage but thins it so one 20,000-point forward stays
-//! within 150 ms on the 2-core development machine and a training step near
-//! 1.5 s (measured with `cargo bench --bench model`; figures in the README):
+//! `cpu` keeps every stage but thins it, aiming at a 20,000-point forward
+//! within 150 ms and a training step near 1.5 s on the 2-core development
+//! machine (`cargo bench --bench model`; the README has the figures, which so
+//! far were taken on a heavily loaded machine and do not yet show that bar):
 //! stem k=3 (a 5³ stem alone is 125 offsets at the finest level), encoder
-//! 16/24/32/48, decoder 32/24/24/24, C_P = 32; 384 grasp points (query voxel
-//! count scales with them); K = 3 groups of 32×32 planes with 16-channel
-//! encoders (the plane convolutions are the single largest cost per
-//! candle-notes §7); C_Q = 32 + 32 + 16 = 80; shape encoder on 32 voxels per
-//! region.
+//! 16/24/32/48, decoder 32/24/24/24, C_P = 32; 256 grasp points (the query
+//! voxel count, the largest cost multiplier, scales with them); K = 3 groups
+//! of 32×32 planes with 16-channel encoders (the plane convolutions are the
+//! largest cost per candle-notes §7); Ẽ1 16 wide, C_Q = C_G 32 + C_P 32 +
+//! C_PE 16 = 80; shape encoder on 24 voxels per region (8/4/2/1 centres).
 
 use serde::{Deserialize, Serialize};
 
