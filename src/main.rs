@@ -4,7 +4,11 @@ use clap::{Parser, Subcommand};
 use occugrasp::cli;
 
 #[derive(Parser)]
-#[command(name = "occugrasp", version, about = "6-DoF grasp planning service with local occupancy")]
+#[command(
+    name = "occugrasp",
+    version,
+    about = "6-DoF grasp planning service with local occupancy"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,

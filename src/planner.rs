@@ -1,1 +1,520 @@
-//! Model outputs to grasp lists (to be written).
+//! From a raw cloud and per-request options to a ranked grasp list:
+//! preprocessing ([`crate::geometry::workspace`]), the model, then the
+//! post-processing chain NMS → approach cone → max opening → min score →
+//! target mask → collision check → top-k, counting what each stage removed.
+//!
+//! [`Planner::plan_batch`] is synchronous and transport-free: the service's
+//! batcher calls it on a worker thread, and `occugrasp eval --planner model`
+//! calls it in-process.
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::time::Instant;
+
+use crate::geometry::workspace::{self, Crop, CropMode};
+use crate::geometry::{Isometry3, Matrix3, Point3, Vector3};
+use crate::grasp::Grasp;
+use crate::model::{Inference, Occupancy};
+
+/// Default number of grasps returned.
+pub const DEFAULT_MAX_GRASPS: usize = 50;
+/// Most grasps one request may ask for.
+pub const MAX_GRASPS_LIMIT: usize = 1024;
+/// Fewest valid points (and points inside the workspace) a cloud must have.
+pub const DEFAULT_MIN_POINTS: usize = 64;
+/// NMS thresholds (graspnet-spec §5): translation (m) and rotation (rad).
+pub const NMS_TRANSLATION: f32 = 0.03;
+pub const NMS_ROTATION: f32 = std::f32::consts::PI / 6.0;
+/// The pre-grasp pose sits this far back along the approach (m).
+pub const PRE_GRASP_OFFSET: f32 = 0.1;
+/// The palm face sits this far behind the grasp point (graspnet-spec §1.4 (b)).
+const PALM_OFFSET: f32 = 0.02;
+
+/// What the planner needs from a model. `infer` takes clouds already cropped
+/// and sampled to [`ModelInfo::num_points`] points and returns one
+/// [`Inference`] per cloud.
+pub trait GraspModel: Send + Sync {
+    fn info(&self) -> ModelInfo;
+    fn infer(&self, clouds: &[&[Point3]], seed: u64) -> anyhow::Result<Vec<Inference>>;
+}
+
+/// Who the model is (served on `/v1/model` and `GetModelInfo`).
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct ModelInfo {
+    pub model_id: String,
+    pub preset: String,
+    pub variant: String,
+    /// "file:<path>" or "seed:<n>".
+    pub weights: String,
+    /// Seeded, untrained weights: grasps are meaningless.
+    pub untrained: bool,
+    /// Points sampled from each cropped cloud.
+    pub num_points: usize,
+}
+
+/// Grasps within `max_angle` (rad) of `direction` (unit, camera frame).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ApproachCone {
+    pub direction: Vector3,
+    pub max_angle: f32,
+}
+
+/// Per-request options, validated (see `service::decode`).
+#[derive(Clone, Debug, PartialEq)]
+pub struct PlanOptions {
+    pub max_grasps: usize,
+    pub min_score: Option<f32>,
+    pub collision_check: bool,
+    pub return_occupancy: bool,
+    /// `None`: the table-plane crop.
+    pub workspace: Option<Crop>,
+    pub base_from_camera: Option<Isometry3>,
+    pub approach_cone: Option<ApproachCone>,
+    pub max_opening: Option<f32>,
+    pub target_label: Option<u32>,
+    pub seed: u64,
+}
+
+impl Default for PlanOptions {
+    fn default() -> Self {
+        Self {
+            max_grasps: DEFAULT_MAX_GRASPS,
+            min_score: None,
+            collision_check: true,
+            return_occupancy: false,
+            workspace: None,
+            base_from_camera: None,
+            approach_cone: None,
+            max_opening: None,
+            target_label: None,
+            seed: 0,
+        }
+    }
+}
+
+/// One cloud to plan on (camera frame), with optional per-point labels for
+/// [`PlanOptions::target_label`].
+#[derive(Clone, Debug, Default)]
+pub struct PlanInput {
+    pub cloud: Vec<Point3>,
+    pub labels: Option<Vec<u32>>,
+    pub options: PlanOptions,
+}
+
+/// A grasp's pose in the robot base frame.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct BasePose {
+    pub rotation: Matrix3,
+    pub translation: Vector3,
+    /// The grasp translation moved [`PRE_GRASP_OFFSET`] back along the approach.
+    pub pre_grasp_translation: Vector3,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PlannedGrasp {
+    /// Camera frame.
+    pub grasp: Grasp,
+    /// Set when the request gave `camera_to_base`.
+    pub base: Option<BasePose>,
+}
+
+/// Whether the collision check ran.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum CollisionStatus {
+    NotRequested,
+    Applied,
+    /// Requested, but this build has no collision checker: nothing was checked.
+    Unavailable,
+}
+
+/// Grasps removed by each post-processing stage.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Removed {
+    pub candidates: usize,
+    pub nms: usize,
+    pub approach_cone: usize,
+    pub max_opening: usize,
+    pub min_score: usize,
+    pub target: usize,
+    pub collision: usize,
+    pub top_k: usize,
+}
+
+#[derive(Clone, Debug)]
+pub struct PlanOutput {
+    /// Best first.
+    pub grasps: Vec<PlannedGrasp>,
+    pub occupancy: Option<Occupancy>,
+    /// Wall time per stage (ms), in execution order.
+    pub stage_ms: Vec<(String, f64)>,
+    pub removed: Removed,
+    pub collision: CollisionStatus,
+    pub warnings: Vec<String>,
+}
+
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+pub enum PlanError {
+    /// The cloud cannot be planned on (too few valid points, empty workspace).
+    #[error("{0}")]
+    Input(String),
+    /// The model failed; not the caller's fault.
+    #[error("model failure: {0}")]
+    Model(String),
+}
+
+const COLLISION_UNAVAILABLE: &str = "collision_check was requested but this build has no collision checker \
+    yet (grasp::collision); no collision check ran, grasps may collide";
+
+/// The model plus the pre- and post-processing around it.
+pub struct Planner {
+    model: Arc<dyn GraspModel>,
+    info: ModelInfo,
+    min_points: usize,
+    forwards: AtomicU64,
+}
+
+impl Planner {
+    pub fn new(model: Arc<dyn GraspModel>) -> Self {
+        let info = model.info();
+        Self {
+            model,
+            info,
+            min_points: DEFAULT_MIN_POINTS,
+            forwards: AtomicU64::new(0),
+        }
+    }
+
+    /// Sets the fewest valid points a cloud must have.
+    pub fn with_min_points(mut self, min_points: usize) -> Self {
+        self.min_points = min_points.max(1);
+        self
+    }
+
+    pub fn model_info(&self) -> &ModelInfo {
+        &self.info
+    }
+
+    /// Model forward passes run so far (one per batch and distinct seed).
+    pub fn forward_passes(&self) -> u64 {
+        self.forwards.load(Ordering::Relaxed)
+    }
+
+    pub fn plan(&self, input: &PlanInput) -> Result<PlanOutput, PlanError> {
+        self.plan_batch(std::slice::from_ref(input))
+            .pop()
+            .expect("one result per input")
+    }
+
+    /// Plans every input; requests sharing a seed share one forward pass.
+    pub fn plan_batch(&self, inputs: &[PlanInput]) -> Vec<Result<PlanOutput, PlanError>> {
+        let mut results: Vec<Option<Result<PlanOutput, PlanError>>> = vec![None; inputs.len()];
+        let mut prepared = Vec::with_capacity(inputs.len());
+        for (i, input) in inputs.iter().enumerate() {
+            let started = Instant::now();
+            match self.preprocess(input) {
+                Ok(cloud) => prepared.push((i, cloud, ms_since(started))),
+                Err(error) => results[i] = Some(Err(error)),
+            }
+        }
+        let mut seeds: Vec<u64> = prepared
+            .iter()
+            .map(|(i, ..)| inputs[*i].options.seed)
+            .collect();
+        seeds.sort_unstable();
+        seeds.dedup();
+        for seed in seeds {
+            let group: Vec<&(usize, workspace::Preprocessed, f64)> = prepared
+                .iter()
+                .filter(|(i, ..)| inputs[*i].options.seed == seed)
+                .collect();
+            let clouds: Vec<&[Point3]> = group
+                .iter()
+                .map(|(_, cloud, _)| cloud.points.as_slice())
+                .collect();
+            self.forwards.fetch_add(1, Ordering::Relaxed);
+            match self.model.infer(&clouds, seed) {
+                Ok(inferences) if inferences.len() == group.len() => {
+                    for ((i, cloud, preprocess_ms), inference) in group.into_iter().zip(inferences)
+                    {
+                        let output =
+                            self.postprocess(&inputs[*i], cloud, inference, *preprocess_ms);
+                        results[*i] = Some(Ok(output));
+                    }
+                }
+                Ok(inferences) => {
+                    let message =
+                        format!("{} inferences for {} clouds", inferences.len(), group.len());
+                    group.iter().for_each(|(i, ..)| {
+                        results[*i] = Some(Err(PlanError::Model(message.clone())))
+                    });
+                }
+                Err(error) => {
+                    let message = format!("{error:#}");
+                    group.iter().for_each(|(i, ..)| {
+                        results[*i] = Some(Err(PlanError::Model(message.clone())))
+                    });
+                }
+            }
+        }
+        results
+            .into_iter()
+            .map(|r| r.expect("every input answered"))
+            .collect()
+    }
+
+    fn preprocess(&self, input: &PlanInput) -> Result<workspace::Preprocessed, PlanError> {
+        let mode = match input.options.workspace {
+            Some(crop) => CropMode::Given(crop),
+            None => CropMode::Table,
+        };
+        workspace::preprocess(
+            &input.cloud,
+            mode,
+            self.info.num_points,
+            self.min_points,
+            input.options.seed,
+        )
+        .map_err(|e| PlanError::Input(e.to_string()))
+    }
+
+    fn postprocess(
+        &self,
+        input: &PlanInput,
+        cloud: &workspace::Preprocessed,
+        inference: Inference,
+        preprocess_ms: f64,
+    ) -> PlanOutput {
+        let started = Instant::now();
+        let options = &input.options;
+        let mut warnings = Vec::new();
+        if self.info.untrained {
+            warnings.push(format!(
+                "the server runs untrained seeded weights ({}): grasps are not meaningful",
+                self.info.weights
+            ));
+        }
+        if options.workspace.is_none() && cloud.crop.is_none() {
+            warnings.push(
+                "no table plane with objects on it was found: the whole cloud was used".to_owned(),
+            );
+        }
+        let mut grasps = inference.grasps;
+        let mut removed = Removed {
+            candidates: grasps.len(),
+            ..Removed::default()
+        };
+        let not_finite = retain_count(&mut grasps, |g| g.score.is_finite());
+        grasps.sort_by(|a, b| b.score.total_cmp(&a.score));
+        let before = grasps.len();
+        grasps = nms(grasps, NMS_TRANSLATION, NMS_ROTATION);
+        removed.nms = before - grasps.len();
+        if let Some(cone) = cone_in_camera(options) {
+            removed.approach_cone = retain_count(&mut grasps, |g| within_cone(g, &cone));
+        }
+        if let Some(max_opening) = options.max_opening {
+            removed.max_opening = retain_count(&mut grasps, |g| g.width <= max_opening);
+        }
+        // A non-finite score never passes (counted with min_score).
+        removed.min_score = not_finite;
+        if let Some(min_score) = options.min_score {
+            removed.min_score += retain_count(&mut grasps, |g| g.score >= min_score);
+        }
+        if let (Some(target), Some(labels)) = (options.target_label, &input.labels) {
+            let target_points: Vec<Point3> = cloud
+                .source_index
+                .iter()
+                .zip(&cloud.points)
+                .filter(|(source, _)| labels[**source] == target)
+                .map(|(_, p)| *p)
+                .collect();
+            removed.target = retain_count(&mut grasps, |g| closes_on_any(g, &target_points));
+        }
+        let collision = if options.collision_check {
+            warnings.push(COLLISION_UNAVAILABLE.to_owned());
+            CollisionStatus::Unavailable
+        } else {
+            CollisionStatus::NotRequested
+        };
+        removed.top_k = grasps.len().saturating_sub(options.max_grasps);
+        grasps.truncate(options.max_grasps);
+        let grasps = grasps
+            .into_iter()
+            .map(|grasp| PlannedGrasp {
+                grasp,
+                base: options.base_from_camera.map(|b| base_pose(&grasp, &b)),
+            })
+            .collect();
+        let occupancy = match (options.return_occupancy, inference.occupancy) {
+            (true, Some(occupancy)) => Some(occupancy),
+            (true, None) => {
+                warnings.push(format!(
+                    "return_occupancy: the {} model predicts no occupancy",
+                    self.info.variant
+                ));
+                None
+            }
+            (false, _) => None,
+        };
+        let mut stage_ms = vec![("preprocess".to_owned(), preprocess_ms)];
+        stage_ms.extend(
+            inference
+                .stage_ms
+                .iter()
+                .map(|(stage, ms)| (format!("model.{stage}"), *ms)),
+        );
+        stage_ms.push(("postprocess".to_owned(), ms_since(started)));
+        PlanOutput {
+            grasps,
+            occupancy,
+            stage_ms,
+            removed,
+            collision,
+            warnings,
+        }
+    }
+}
+
+fn ms_since(started: Instant) -> f64 {
+    started.elapsed().as_secs_f64() * 1e3
+}
+
+/// Keeps the grasps `keep` accepts and returns how many it removed.
+fn retain_count(grasps: &mut Vec<Grasp>, keep: impl Fn(&Grasp) -> bool) -> usize {
+    let before = grasps.len();
+    grasps.retain(keep);
+    before - grasps.len()
+}
+
+/// Greedy grasp NMS on a score-sorted list (graspnet-spec §5, step 2).
+// TODO(labels): replace with `grasp::nms` once it lands on main.
+fn nms(sorted: Vec<Grasp>, max_translation: f32, max_rotation: f32) -> Vec<Grasp> {
+    let mut kept: Vec<Grasp> = Vec::with_capacity(sorted.len());
+    let cos_limit = max_rotation.cos();
+    for grasp in sorted {
+        let suppressed = kept.iter().any(|k| {
+            (k.translation - grasp.translation).norm() < max_translation
+                && ((k.rotation * grasp.rotation.transpose())
+                    .trace()
+                    .clamp(-1.0, 3.0)
+                    - 1.0)
+                    / 2.0
+                    > cos_limit
+        });
+        if !suppressed {
+            kept.push(grasp);
+        }
+    }
+    kept
+}
+
+/// The request's approach cone with its direction in the camera frame.
+fn cone_in_camera(options: &PlanOptions) -> Option<ApproachCone> {
+    let cone = options.approach_cone?;
+    let direction = match &options.base_from_camera {
+        Some(base_from_camera) => base_from_camera.rotation.inverse() * cone.direction,
+        None => cone.direction,
+    };
+    Some(ApproachCone { direction, ..cone })
+}
+
+fn within_cone(grasp: &Grasp, cone: &ApproachCone) -> bool {
+    let approach = grasp.rotation.column(0).into_owned();
+    approach.dot(&cone.direction).clamp(-1.0, 1.0).acos() <= cone.max_angle
+}
+
+/// Whether any point lies between the jaws: from the palm face to the
+/// fingertips along the approach, within the opening and the finger height.
+fn closes_on_any(grasp: &Grasp, points: &[Point3]) -> bool {
+    let to_gripper = grasp.rotation.transpose();
+    points.iter().any(|p| {
+        let q = to_gripper * (p.coords - grasp.translation);
+        q.x >= -PALM_OFFSET
+            && q.x <= grasp.depth
+            && q.y.abs() <= grasp.width / 2.0
+            && q.z.abs() <= grasp.height / 2.0
+    })
+}
+
+fn base_pose(grasp: &Grasp, base_from_camera: &Isometry3) -> BasePose {
+    let rotation = base_from_camera.rotation.to_rotation_matrix().into_inner() * grasp.rotation;
+    let translation = (base_from_camera * Point3::from(grasp.translation)).coords;
+    let approach = rotation.column(0).into_owned();
+    BasePose {
+        rotation,
+        translation,
+        pre_grasp_translation: translation - approach * PRE_GRASP_OFFSET,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn grasp(score: f32, translation: Vector3, rotation: Matrix3) -> Grasp {
+        Grasp {
+            score,
+            width: 0.05,
+            height: 0.02,
+            depth: 0.02,
+            rotation,
+            translation,
+            object_id: -1,
+        }
+    }
+
+    #[test]
+    fn nms_drops_near_duplicates_but_keeps_distinct_rotations() {
+        let turned = nalgebra::Rotation3::from_axis_angle(&Vector3::z_axis(), 1.0).into_inner();
+        let grasps = vec![
+            grasp(0.9, Vector3::zeros(), Matrix3::identity()),
+            grasp(0.8, Vector3::new(0.01, 0.0, 0.0), Matrix3::identity()),
+            grasp(0.7, Vector3::new(0.01, 0.0, 0.0), turned),
+            grasp(0.6, Vector3::new(0.1, 0.0, 0.0), Matrix3::identity()),
+        ];
+        let kept: Vec<f32> = nms(grasps, NMS_TRANSLATION, NMS_ROTATION)
+            .iter()
+            .map(|g| g.score)
+            .collect();
+        assert_eq!(kept, vec![0.9, 0.7, 0.6]);
+    }
+
+    #[test]
+    fn the_base_pose_and_pre_grasp_follow_the_transform() {
+        let base_from_camera = Isometry3::new(
+            Vector3::new(0.5, 0.0, 1.0),
+            Vector3::new(std::f32::consts::PI, 0.0, 0.0),
+        );
+        let g = grasp(
+            1.0,
+            Vector3::new(0.0, 0.0, 0.6),
+            Matrix3::from_columns(&[Vector3::z(), Vector3::y(), -Vector3::x()]),
+        );
+        let base = base_pose(&g, &base_from_camera);
+        assert!(
+            (base.translation - Vector3::new(0.5, 0.0, 0.4)).norm() < 1e-5,
+            "{base:?}"
+        );
+        // The camera looks down the base -z axis, so the approach is straight down.
+        assert!((base.rotation.column(0) - Vector3::new(0.0, 0.0, -1.0)).norm() < 1e-5);
+        assert!((base.pre_grasp_translation - Vector3::new(0.5, 0.0, 0.5)).norm() < 1e-5);
+    }
+
+    #[test]
+    fn the_jaw_region_runs_from_the_palm_to_the_fingertips() {
+        let g = grasp(1.0, Vector3::zeros(), Matrix3::identity());
+        assert!(closes_on_any(&g, &[Point3::new(0.01, 0.02, 0.0)]));
+        assert!(closes_on_any(&g, &[Point3::new(-0.015, 0.0, 0.005)]));
+        assert!(
+            !closes_on_any(&g, &[Point3::new(0.03, 0.0, 0.0)]),
+            "past the fingertips"
+        );
+        assert!(
+            !closes_on_any(&g, &[Point3::new(0.01, 0.03, 0.0)]),
+            "outside the opening"
+        );
+        assert!(
+            !closes_on_any(&g, &[Point3::new(0.01, 0.0, 0.02)]),
+            "above the fingers"
+        );
+    }
+}
