@@ -18,6 +18,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     tonic_prost_build::configure()
         .build_client(true)
         .build_server(true)
+        // Zero-copy `bytes` fields: a 1280x720 cloud is 11 MB.
+        .bytes(".occugrasp.v1")
+        .codec_path("crate::service::codec::PlanCodec")
         .compile_fds(descriptors)?;
     Ok(())
 }

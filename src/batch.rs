@@ -393,7 +393,9 @@ mod tests {
     }
 
     /// A handler that multiplies by ten and records each batch it saw.
-    fn recording() -> (Handler<u32, u32>, Arc<Mutex<Vec<Vec<u32>>>>) {
+    type BatchLog = Arc<Mutex<Vec<Vec<u32>>>>;
+
+    fn recording() -> (Handler<u32, u32>, BatchLog) {
         let seen = Arc::new(Mutex::new(Vec::new()));
         let log = seen.clone();
         let handler: Handler<u32, u32> = Arc::new(move |inputs: Vec<u32>| {

@@ -286,7 +286,7 @@ fn seeded(seed: u64, stream: u64) -> ChaCha8Rng {
 fn plane_through(a: &Point3, b: &Point3, c: &Point3) -> Option<Plane> {
     let normal = (b - a).cross(&(c - a));
     let norm = normal.norm();
-    if !(norm > 1e-9) {
+    if norm.is_nan() || norm <= 1e-9 {
         return None;
     }
     Some(oriented(normal / norm, a))

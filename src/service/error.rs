@@ -23,6 +23,9 @@ pub enum ServiceError {
     /// An HTTP route or method that does not exist.
     #[error("{0}")]
     NotFound(String),
+    /// An HTTP method a route does not serve.
+    #[error("{0}")]
+    MethodNotAllowed(String),
     /// The queue is full; retry after the given delay.
     #[error("the server is overloaded: {reason}")]
     Overloaded {
@@ -83,6 +86,12 @@ impl ServiceError {
                 None,
             ),
             Self::NotFound(_) => ("not_found", Grpc::Unimplemented, Http::NOT_FOUND, None),
+            Self::MethodNotAllowed(_) => (
+                "method_not_allowed",
+                Grpc::Unimplemented,
+                Http::METHOD_NOT_ALLOWED,
+                None,
+            ),
             Self::Overloaded { retry_after, .. } => (
                 "overloaded",
                 Grpc::ResourceExhausted,
@@ -160,6 +169,7 @@ mod tests {
             ServiceError::PayloadTooLarge("x".into()),
             ServiceError::UnsupportedMediaType("x".into()),
             ServiceError::NotFound("x".into()),
+            ServiceError::MethodNotAllowed("x".into()),
         ] {
             let class = error.class();
             assert!(class.http.is_client_error(), "{error:?} -> {class:?}");

@@ -1,0 +1,261 @@
+//! Each request option, over HTTP JSON (the core is shared, so this covers
+//! every transport): max_grasps, min_score, max_opening, approach cone,
+//! workspace crop, camera_to_base, target mask (cloud labels and depth
+//! instance mask), collision_check reporting.
+
+use serde_json::{Value, json};
+
+use occugrasp::service::json::PlanResponse;
+
+use crate::common::{self, scene};
+
+async fn plan(body: Value) -> PlanResponse {
+    let response = reqwest::Client::new()
+        .post(common::shared().url("/v1/grasps"))
+        .json(&body)
+        .send()
+        .await
+        .unwrap();
+    let status = response.status();
+    let text = response.text().await.unwrap();
+    assert_eq!(status, 200, "{text}");
+    serde_json::from_str(&text).unwrap()
+}
+
+fn scene_json() -> Vec<[f32; 3]> {
+    scene(0).iter().map(|p| [p.x, p.y, p.z]).collect()
+}
+
+fn base(extra: Value) -> Value {
+    let mut body = json!({"cloud": {"points": scene_json()}, "seed": 3, "collision_check": false, "max_grasps": 1024});
+    for (key, value) in extra.as_object().unwrap() {
+        body[key] = value.clone();
+    }
+    body
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn max_grasps_min_score_and_max_opening_filter_and_count() {
+    let all = plan(base(json!({}))).await;
+    assert!(all.grasps.len() > 5, "{}", all.grasps.len());
+    let few = plan(base(json!({"max_grasps": 3}))).await;
+    assert_eq!(few.grasps, all.grasps[..3].to_vec());
+    assert_eq!(few.removed["top_k"] as usize, all.grasps.len() - 3);
+    let median = all.grasps[all.grasps.len() / 2].score;
+    let good = plan(base(json!({"min_score": median}))).await;
+    assert!(good.grasps.iter().all(|g| g.score >= median));
+    assert_eq!(
+        good.removed["min_score"] as usize,
+        all.grasps.len() - good.grasps.len()
+    );
+    let mut widths: Vec<f32> = all.grasps.iter().map(|g| g.width).collect();
+    widths.sort_by(f32::total_cmp);
+    let opening = widths[widths.len() / 2];
+    let narrow = plan(base(json!({"max_opening": opening}))).await;
+    assert!(!narrow.grasps.is_empty() && narrow.grasps.iter().all(|g| g.width <= opening));
+    assert_eq!(
+        narrow.removed["max_opening"] as usize,
+        widths.iter().filter(|&&w| w > opening).count()
+    );
+}
+
+fn approach(g: &occugrasp::service::json::Grasp) -> [f32; 3] {
+    [g.rotation[0], g.rotation[3], g.rotation[6]]
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn the_approach_cone_keeps_grasps_near_its_direction() {
+    let all = plan(base(json!({}))).await;
+    let direction = approach(&all.grasps[0]);
+    let cone = plan(base(
+        json!({"approach_cone": {"direction": direction, "max_angle": 0.3}}),
+    ))
+    .await;
+    assert!(!cone.grasps.is_empty());
+    for g in &cone.grasps {
+        let a = approach(g);
+        let cos = a[0] * direction[0] + a[1] * direction[1] + a[2] * direction[2];
+        assert!(cos.clamp(-1.0, 1.0).acos() <= 0.3 + 1e-4, "{a:?}");
+    }
+    assert_eq!(
+        cone.removed["approach_cone"] as usize,
+        all.grasps.len() - cone.grasps.len()
+    );
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn camera_to_base_adds_base_poses_and_pre_grasps() {
+    // Camera 1 m above the base origin looking straight down: base = (x, -y, 1 - z).
+    let camera_to_base = [
+        1.0, 0.0, 0.0, 0.2, 0.0, -1.0, 0.0, 0.0, 0.0, 0.0, -1.0, 1.0, 0.0, 0.0, 0.0, 1.0f32,
+    ];
+    let answer = plan(base(
+        json!({"camera_to_base": camera_to_base, "max_grasps": 10}),
+    ))
+    .await;
+    assert!(!answer.grasps.is_empty());
+    for g in &answer.grasps {
+        let b = g.base.as_ref().expect("a base pose");
+        let t = &g.translation;
+        let expected = [t[0] + 0.2, -t[1], 1.0 - t[2]];
+        for axis in 0..3 {
+            assert!((b.translation[axis] - expected[axis]).abs() < 1e-5);
+        }
+        let approach_base = [b.rotation[0], b.rotation[3], b.rotation[6]];
+        for axis in 0..3 {
+            let back = b.translation[axis] - 0.1 * approach_base[axis];
+            assert!(
+                (b.pre_grasp_translation[axis] - back).abs() < 1e-5,
+                "pre-grasp 0.1 m back"
+            );
+        }
+    }
+    // A top-down cone in the base frame: approach close to -z_base.
+    let cone = json!({"direction": [0.0, 0.0, -1.0], "max_angle": 0.6});
+    let top_down = plan(base(
+        json!({"camera_to_base": camera_to_base, "approach_cone": cone}),
+    ))
+    .await;
+    for g in &top_down.grasps {
+        let z = g.base.as_ref().unwrap().rotation[6];
+        assert!(-z >= 0.6f32.cos() - 1e-4, "approach z in base {z}");
+    }
+    assert!(
+        plan(base(json!({})))
+            .await
+            .grasps
+            .iter()
+            .all(|g| g.base.is_none())
+    );
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn the_workspace_crop_limits_where_grasps_are() {
+    let workspace = json!({"min": [-0.12, -0.1, 0.45], "max": [0.0, 0.05, 0.65]});
+    let answer = plan(base(json!({"workspace": workspace}))).await;
+    assert!(!answer.grasps.is_empty());
+    for g in &answer.grasps {
+        let t = &g.translation;
+        assert!(
+            t[0] >= -0.17 && t[0] <= 0.05 && t[1] >= -0.15 && t[1] <= 0.1,
+            "grasp at {t:?} far outside"
+        );
+    }
+    let empty = json!({"min": [5.0, 5.0, 5.0], "max": [6.0, 6.0, 6.0]});
+    let response = reqwest::Client::new()
+        .post(common::shared().url("/v1/grasps"))
+        .json(&base(json!({"workspace": empty})))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(
+        response.status(),
+        400,
+        "an empty workspace is the caller's error"
+    );
+}
+
+/// Whether any of `points` lies between the jaws of `g` (palm face to fingertips).
+fn closes_on(g: &occugrasp::service::json::Grasp, points: &[[f32; 3]]) -> bool {
+    let r = &g.rotation;
+    points.iter().any(|p| {
+        let d = [
+            p[0] - g.translation[0],
+            p[1] - g.translation[1],
+            p[2] - g.translation[2],
+        ];
+        let local: Vec<f32> = (0..3)
+            .map(|c| r[c] * d[0] + r[3 + c] * d[1] + r[6 + c] * d[2])
+            .collect();
+        local[0] >= -0.02
+            && local[0] <= g.depth
+            && local[1].abs() <= g.width / 2.0
+            && local[2].abs() <= g.height / 2.0
+    })
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn a_target_label_keeps_only_grasps_closing_on_the_target() {
+    let points = scene_json();
+    // Label 2: the first box (x < -0.04 above the table).
+    let labels: Vec<u32> = points
+        .iter()
+        .map(|p| u32::from(p[2] < 0.595 && p[0] < -0.04) * 2)
+        .collect();
+    let target: Vec<[f32; 3]> = points
+        .iter()
+        .zip(&labels)
+        .filter(|(_, l)| **l == 2)
+        .map(|(p, _)| *p)
+        .collect();
+    let body = json!({"cloud": {"points": points, "labels": labels}, "seed": 3, "collision_check": false,
+                      "max_grasps": 1024, "target_label": 2});
+    let answer = plan(body).await;
+    assert!(answer.grasps.iter().all(|g| closes_on(g, &target)));
+    let all = plan(base(json!({}))).await;
+    assert_eq!(
+        answer.removed["target"] as usize,
+        all.grasps.len() - answer.grasps.len()
+    );
+    assert!(
+        answer.removed["target"] > 0,
+        "grasps elsewhere were removed"
+    );
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn a_depth_image_with_an_instance_mask_targets_one_object() {
+    use base64::Engine;
+    let (width, height, f) = (64usize, 48usize, 60.0f32);
+    let mut depth = vec![0u16; width * height];
+    let mut mask = vec![0u32; width * height];
+    for v in 0..height {
+        for u in 0..width {
+            let on_box = (20..34).contains(&u) && (16..30).contains(&v);
+            depth[v * width + u] = if on_box { 540 } else { 600 };
+            mask[v * width + u] = if on_box { 7 } else { 0 };
+        }
+    }
+    let data: Vec<u8> = depth.iter().flat_map(|d| d.to_le_bytes()).collect();
+    let image = json!({"width": width, "height": height, "encoding": "u16",
+        "data_b64": base64::engine::general_purpose::STANDARD.encode(&data), "depth_scale": 0.001,
+        "intrinsics": {"fx": f, "fy": f, "cx": 32.0, "cy": 24.0}, "instance_mask": mask});
+    let everything = plan(
+        json!({"depth": image.clone(), "seed": 1, "collision_check": false, "max_grasps": 1024}),
+    )
+    .await;
+    assert!(!everything.grasps.is_empty());
+    let answer = plan(json!({"depth": image, "seed": 1, "collision_check": false, "max_grasps": 1024, "target_label": 7})).await;
+    // The box top spans pixels 20..34 x 16..30 at 0.54 m.
+    let box_points: Vec<[f32; 3]> = (16..30)
+        .flat_map(|v| {
+            (20..34).map(move |u| {
+                [
+                    (u as f32 - 32.0) * 0.54 / f,
+                    (v as f32 - 24.0) * 0.54 / f,
+                    0.54,
+                ]
+            })
+        })
+        .collect();
+    assert!(answer.grasps.iter().all(|g| closes_on(g, &box_points)));
+    assert!(answer.grasps.len() < everything.grasps.len());
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn a_requested_collision_check_is_reported_never_silently_skipped() {
+    let mut body = base(json!({}));
+    body.as_object_mut().unwrap().remove("collision_check");
+    let answer = plan(body).await;
+    assert_ne!(answer.collision_check, "not_requested");
+    if answer.collision_check == "unavailable" {
+        assert!(
+            answer
+                .warnings
+                .iter()
+                .any(|w| w.contains("no collision check ran")),
+            "{:?}",
+            answer.warnings
+        );
+    }
+}
