@@ -17,7 +17,7 @@ struct Cli {
 #[derive(Subcommand)]
 enum Command {
     /// Run the grasp-planning server (gRPC, HTTP, zenoh).
-    Serve(cli::serve::Args),
+    Serve(Box<cli::serve::Args>),
     /// Plan grasps for one point-cloud file, locally or against a server.
     Plan(cli::plan::Args),
     /// Generate the synthetic benchmark (scenes, views, labels).
@@ -34,7 +34,7 @@ enum Command {
 
 fn main() -> anyhow::Result<()> {
     match Cli::parse().command {
-        Command::Serve(args) => cli::serve::run(args),
+        Command::Serve(args) => cli::serve::run(*args),
         Command::Plan(args) => cli::plan::run(args),
         Command::Synth(args) => cli::synth::run(args),
         Command::Train(args) => cli::train::run(args),

@@ -14,6 +14,8 @@ use std::time::Instant;
 use crate::geometry::workspace::{self, Crop, CropMode};
 use crate::geometry::{Isometry3, Matrix3, Point3, Vector3};
 use crate::grasp::Grasp;
+use crate::grasp::collision::{CollisionConfig, CollisionDetector, TablePlane};
+use crate::grasp::nms::{NmsConfig, nms_grasps};
 use crate::model::{Inference, Occupancy};
 
 /// Default number of grasps returned.
@@ -123,8 +125,6 @@ pub struct PlannedGrasp {
 pub enum CollisionStatus {
     NotRequested,
     Applied,
-    /// Requested, but this build has no collision checker: nothing was checked.
-    Unavailable,
 }
 
 /// Grasps removed by each post-processing stage.
@@ -161,9 +161,6 @@ pub enum PlanError {
     #[error("model failure: {0}")]
     Model(String),
 }
-
-const COLLISION_UNAVAILABLE: &str = "collision_check was requested but this build has no collision checker \
-    yet (grasp::collision); no collision check ran, grasps may collide";
 
 /// The model plus the pre- and post-processing around it.
 pub struct Planner {
@@ -304,9 +301,12 @@ impl Planner {
             ..Removed::default()
         };
         let not_finite = retain_count(&mut grasps, |g| g.score.is_finite());
-        grasps.sort_by(|a, b| b.score.total_cmp(&a.score));
         let before = grasps.len();
-        grasps = nms(grasps, NMS_TRANSLATION, NMS_ROTATION);
+        let nms = NmsConfig {
+            translation: NMS_TRANSLATION,
+            rotation: NMS_ROTATION,
+        };
+        grasps = nms_grasps(&grasps, &nms);
         removed.nms = before - grasps.len();
         if let Some(cone) = cone_in_camera(options) {
             removed.approach_cone = retain_count(&mut grasps, |g| within_cone(g, &cone));
@@ -330,8 +330,11 @@ impl Planner {
             removed.target = retain_count(&mut grasps, |g| closes_on_any(g, &target_points));
         }
         let collision = if options.collision_check {
-            warnings.push(COLLISION_UNAVAILABLE.to_owned());
-            CollisionStatus::Unavailable
+            removed.collision = retain_count(
+                &mut grasps,
+                collision_free(cloud, inference.occupancy.as_ref()),
+            );
+            CollisionStatus::Applied
         } else {
             CollisionStatus::NotRequested
         };
@@ -385,26 +388,35 @@ fn retain_count(grasps: &mut Vec<Grasp>, keep: impl Fn(&Grasp) -> bool) -> usize
     before - grasps.len()
 }
 
-/// Greedy grasp NMS on a score-sorted list (graspnet-spec §5, step 2).
-// TODO(labels): replace with `grasp::nms` once it lands on main.
-fn nms(sorted: Vec<Grasp>, max_translation: f32, max_rotation: f32) -> Vec<Grasp> {
-    let mut kept: Vec<Grasp> = Vec::with_capacity(sorted.len());
-    let cos_limit = max_rotation.cos();
-    for grasp in sorted {
-        let suppressed = kept.iter().any(|k| {
-            (k.translation - grasp.translation).norm() < max_translation
-                && ((k.rotation * grasp.rotation.transpose())
-                    .trace()
-                    .clamp(-1.0, 3.0)
-                    - 1.0)
-                    / 2.0
-                    > cos_limit
-        });
-        if !suppressed {
-            kept.push(grasp);
-        }
-    }
-    kept
+/// Predicted occupied voxels at or above this p(occupied) join the observed
+/// points in the collision check.
+pub const OCCUPIED_PROBABILITY: f32 = 0.5;
+/// Grasps may dip this far into a fitted table plane (plane-fit noise, m).
+const TABLE_TOLERANCE: f32 = 0.005;
+
+/// The collision test (graspnet-spec §4) against the sampled observed points,
+/// the predicted occupied voxels, and the table plane when one was fitted.
+fn collision_free(
+    cloud: &workspace::Preprocessed,
+    occupancy: Option<&Occupancy>,
+) -> impl Fn(&Grasp) -> bool {
+    let occupied: Vec<Point3> = occupancy
+        .map(|o| {
+            o.centres
+                .iter()
+                .zip(&o.probability)
+                .filter(|(_, p)| **p >= OCCUPIED_PROBABILITY)
+                .map(|(c, _)| *c)
+                .collect()
+        })
+        .unwrap_or_default();
+    let detector = CollisionDetector::new(&cloud.points, &occupied, CollisionConfig::default());
+    let table = cloud.table.map(|plane| TablePlane {
+        normal: plane.normal,
+        offset: -plane.offset,
+        clearance: -TABLE_TOLERANCE,
+    });
+    move |grasp| detector.check_with_table(grasp, table.as_ref()).is_none()
 }
 
 /// The request's approach cone with its direction in the camera frame.
@@ -446,6 +458,58 @@ fn base_pose(grasp: &Grasp, base_from_camera: &Isometry3) -> BasePose {
     }
 }
 
+/// The served network behind [`GraspModel`].
+pub struct ServedGraspNet {
+    net: crate::model::GraspNet,
+    info: ModelInfo,
+}
+
+impl ServedGraspNet {
+    /// Seeded, untrained weights (development and tests only).
+    pub fn seeded(config: crate::model::Config, seed: u64) -> anyhow::Result<Self> {
+        let net = crate::model::GraspNet::new(config, seed)?;
+        let c = net.config();
+        let info = ModelInfo {
+            model_id: format!("{}-{}-untrained-seed{seed}", c.preset, c.variant),
+            preset: c.preset.clone(),
+            variant: c.variant.to_string(),
+            weights: format!("seed:{seed}"),
+            untrained: true,
+            num_points: c.num_points,
+        };
+        Ok(Self { net, info })
+    }
+
+    /// Trained weights from a safetensors file.
+    pub fn load(path: &std::path::Path) -> anyhow::Result<Self> {
+        let net = crate::model::GraspNet::load(path)?;
+        let c = net.config();
+        let stem = path
+            .file_stem()
+            .and_then(|s| s.to_str())
+            .unwrap_or("weights");
+        let info = ModelInfo {
+            model_id: format!("{}-{}-{stem}", c.preset, c.variant),
+            preset: c.preset.clone(),
+            variant: c.variant.to_string(),
+            weights: format!("file:{}", path.display()),
+            untrained: false,
+            num_points: c.num_points,
+        };
+        Ok(Self { net, info })
+    }
+}
+
+impl GraspModel for ServedGraspNet {
+    fn info(&self) -> ModelInfo {
+        self.info.clone()
+    }
+
+    fn infer(&self, clouds: &[&[Point3]], seed: u64) -> anyhow::Result<Vec<Inference>> {
+        self.net.infer(clouds, seed)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -460,22 +524,6 @@ mod tests {
             translation,
             object_id: -1,
         }
-    }
-
-    #[test]
-    fn nms_drops_near_duplicates_but_keeps_distinct_rotations() {
-        let turned = nalgebra::Rotation3::from_axis_angle(&Vector3::z_axis(), 1.0).into_inner();
-        let grasps = vec![
-            grasp(0.9, Vector3::zeros(), Matrix3::identity()),
-            grasp(0.8, Vector3::new(0.01, 0.0, 0.0), Matrix3::identity()),
-            grasp(0.7, Vector3::new(0.01, 0.0, 0.0), turned),
-            grasp(0.6, Vector3::new(0.1, 0.0, 0.0), Matrix3::identity()),
-        ];
-        let kept: Vec<f32> = nms(grasps, NMS_TRANSLATION, NMS_ROTATION)
-            .iter()
-            .map(|g| g.score)
-            .collect();
-        assert_eq!(kept, vec![0.9, 0.7, 0.6]);
     }
 
     #[test]

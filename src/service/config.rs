@@ -332,6 +332,12 @@ mod tests {
     }
 
     #[test]
+    fn the_shipped_example_config_is_the_defaults() {
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("deploy/occugrasp.toml");
+        assert_eq!(Config::from_file(&path).unwrap(), Config::default());
+    }
+
+    #[test]
     fn missing_weights_say_how_to_get_them() {
         let mut config = Config::default();
         config.model.weights = "/nonexistent/w.safetensors".into();

@@ -112,8 +112,8 @@ impl Service {
     }
 
     /// Plans one wire request. `transport_deadline` is the caller's own
-    /// deadline (gRPC `grpc-timeout`, HTTP `X-Timeout-Ms`); the smallest of it,
-    /// the request's `timeout_ms` and the server default applies.
+    /// deadline (gRPC `grpc-timeout`, HTTP `X-Timeout-Ms`); the smaller of it
+    /// and the request's `timeout_ms` applies, else the server default.
     pub async fn plan(
         &self,
         transport: &'static str,
@@ -156,15 +156,12 @@ impl Service {
         let decode_started = Instant::now();
         let decoded = decode::decode_request(request, &self.settings.limits)?;
         let decode_ms = decode_started.elapsed().as_secs_f64() * 1e3;
-        let timeout = [
-            decoded.timeout,
-            transport_deadline,
-            Some(self.settings.default_timeout),
-        ]
-        .into_iter()
-        .flatten()
-        .min()
-        .unwrap_or(self.settings.default_timeout);
+        // The caller's deadlines (the smaller wins), else the server default.
+        let timeout = [decoded.timeout, transport_deadline]
+            .into_iter()
+            .flatten()
+            .min()
+            .unwrap_or(self.settings.default_timeout);
         let deadline = tokio::time::Instant::now() + timeout;
         let batched = loaded
             .batcher
@@ -292,7 +289,6 @@ pub fn encode_response(
         collision_check: match output.collision {
             CollisionStatus::NotRequested => proto::CollisionCheck::NotRequested,
             CollisionStatus::Applied => proto::CollisionCheck::Applied,
-            CollisionStatus::Unavailable => proto::CollisionCheck::Unavailable,
         }
         .into(),
         removed: Some(proto::Removed {

@@ -380,6 +380,71 @@ fn decode_transform(values: &[f32]) -> Result<Option<Isometry3>> {
     Ok(Some(Isometry3::from_parts(translation, rotation)))
 }
 
+/// A point-cloud file format accepted by HTTP uploads and `occugrasp plan`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum CloudFile {
+    Ply,
+    Pcd,
+    /// An (N, 3) array of f32 or f64 (or any numeric type).
+    Npy,
+}
+
+impl CloudFile {
+    /// From an HTTP media type.
+    pub fn from_media_type(media: &str) -> Option<Self> {
+        match media {
+            "application/x-ply" | "application/ply" => Some(Self::Ply),
+            "application/x-pcd" | "application/pcd" => Some(Self::Pcd),
+            "application/x-npy" | "application/npy" => Some(Self::Npy),
+            _ => None,
+        }
+    }
+
+    /// From a file name's extension.
+    pub fn from_path(path: &std::path::Path) -> Option<Self> {
+        match path.extension()?.to_str()?.to_ascii_lowercase().as_str() {
+            "ply" => Some(Self::Ply),
+            "pcd" => Some(Self::Pcd),
+            "npy" => Some(Self::Npy),
+            _ => None,
+        }
+    }
+
+    pub fn media_type(self) -> &'static str {
+        match self {
+            Self::Ply => "application/x-ply",
+            Self::Pcd => "application/x-pcd",
+            Self::Npy => "application/x-npy",
+        }
+    }
+
+    /// The file's points (non-finite ones skipped, as sensors write them for
+    /// "no reading").
+    pub fn read(self, bytes: &[u8]) -> Result<Vec<Point3>> {
+        let bad = |e: String| ServiceError::InvalidArgument(e);
+        match self {
+            Self::Ply => crate::formats::ply::read(bytes).map_err(|e| bad(e.to_string())),
+            Self::Pcd => crate::formats::pcd::read(bytes).map_err(|e| bad(e.to_string())),
+            Self::Npy => {
+                let array =
+                    crate::formats::npy::parse_npy(bytes).map_err(|e| bad(format!("NPY: {e}")))?;
+                if array.shape.len() != 2 || array.shape[1] != 3 {
+                    return invalid(format!(
+                        "NPY: the array has shape {:?}; expected (N, 3)",
+                        array.shape
+                    ));
+                }
+                let values = array.data.to_f32();
+                Ok(values
+                    .chunks_exact(3)
+                    .filter(|c| c.iter().all(|v| v.is_finite()))
+                    .map(|c| Point3::new(c[0], c[1], c[2]))
+                    .collect())
+            }
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -31,6 +31,7 @@ use tokio::net::TcpListener;
 use tokio_util::sync::CancellationToken;
 
 use crate::geometry::Point3;
+use crate::service::decode::CloudFile;
 use crate::service::{Service, ServiceError, json, proto};
 
 const REQUEST_ID: &str = "x-request-id";
@@ -168,35 +169,30 @@ fn decode_body(
         }
     })?;
     let media = media_type(headers).unwrap_or_default();
-    let file_points = match media.as_str() {
+    if let Some(format) = CloudFile::from_media_type(&media) {
+        let points = format.read(&body)?;
+        let Query(options) =
+            query.map_err(|e| ServiceError::invalid(format!("bad query parameters: {e}")))?;
+        return Ok(file_request(&points, options));
+    }
+    match media.as_str() {
         "application/json" => {
             let request: json::PlanRequest = serde_json::from_slice(&body)
                 .map_err(|e| ServiceError::invalid(format!("malformed JSON body: {e}")))?;
-            return request.into_proto();
+            request.into_proto()
         }
         PROTOBUF | "application/protobuf" | "application/vnd.google.protobuf" => {
-            return proto::PlanRequest::decode(body).map_err(|e| {
-                ServiceError::invalid(format!("malformed protobuf PlanRequest: {e}"))
-            });
+            proto::PlanRequest::decode(body)
+                .map_err(|e| ServiceError::invalid(format!("malformed protobuf PlanRequest: {e}")))
         }
-        "application/x-ply" | "application/ply" => {
-            crate::formats::ply::read(&body).map_err(|e| ServiceError::invalid(e.to_string()))?
-        }
-        "application/x-pcd" | "application/pcd" => {
-            crate::formats::pcd::read(&body).map_err(|e| ServiceError::invalid(e.to_string()))?
-        }
-        other => {
-            return Err(ServiceError::UnsupportedMediaType(format!(
-                "content type {other:?} is not accepted; use application/json, application/x-protobuf, \
-                 application/x-ply or application/x-pcd"
-            )));
-        }
-    };
-    let Query(options) =
-        query.map_err(|e| ServiceError::invalid(format!("bad query parameters: {e}")))?;
-    Ok(file_request(&file_points, options))
+        other => Err(ServiceError::UnsupportedMediaType(format!(
+            "content type {other:?} is not accepted; use application/json, application/x-protobuf, \
+             application/x-ply, application/x-pcd or application/x-npy"
+        ))),
+    }
 }
 
+/// The wire request for an uploaded cloud file and its query options.
 fn file_request(points: &[Point3], options: FileOptions) -> proto::PlanRequest {
     let xyz = points
         .iter()

@@ -228,7 +228,7 @@ pub struct PlanResponse {
     pub timings_ms: BTreeMap<String, f64>,
     pub model_id: String,
     pub request_id: String,
-    /// "not_requested", "applied" or "unavailable" (requested, no check ran).
+    /// "not_requested" or "applied".
     pub collision_check: String,
     pub removed: BTreeMap<String, u32>,
     pub warnings: Vec<String>,
@@ -282,7 +282,6 @@ impl From<proto::PlanResponse> for PlanResponse {
             collision_check: match collision {
                 proto::CollisionCheck::NotRequested => "not_requested",
                 proto::CollisionCheck::Applied => "applied",
-                proto::CollisionCheck::Unavailable => "unavailable",
                 proto::CollisionCheck::Unspecified => "unspecified",
             }
             .to_owned(),

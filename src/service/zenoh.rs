@@ -155,3 +155,43 @@ pub async fn serve(
     });
     Ok(task)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn defaults_are_loopback_peer_without_scouting() {
+        let config = session_config(&ZenohConfig::default()).unwrap();
+        let get = |key: &str| config.get_json(key).unwrap();
+        assert_eq!(get("mode"), "\"peer\"");
+        assert!(
+            get("listen/endpoints").contains("tcp/127.0.0.1:7447"),
+            "{}",
+            get("listen/endpoints")
+        );
+        assert_eq!(get("scouting/multicast/enabled"), "false");
+        assert_eq!(get("scouting/gossip/enabled"), "false");
+    }
+
+    #[test]
+    fn the_shipped_router_client_file_loads() {
+        let file = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("deploy/zenoh-router-client.json5");
+        let config = ZenohConfig {
+            config_file: Some(file),
+            ..ZenohConfig::default()
+        };
+        let loaded = session_config(&config).unwrap();
+        assert!(
+            loaded
+                .get_json("connect/endpoints")
+                .unwrap()
+                .contains("tcp/127.0.0.1:7448")
+        );
+        assert_eq!(
+            loaded.get_json("scouting/multicast/enabled").unwrap(),
+            "false"
+        );
+    }
+}

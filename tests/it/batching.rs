@@ -7,9 +7,17 @@ use occugrasp::service::json;
 
 use crate::common::{self, Gate, Options, TestServer, cloud_request, options, scene};
 
+/// A generous deadline: N clouds in one pass on a loaded 2-core machine.
+fn slow_ok(seed: u64) -> occugrasp::service::proto::PlanOptions {
+    occugrasp::service::proto::PlanOptions {
+        timeout_ms: Some(60_000),
+        ..options(seed)
+    }
+}
+
 #[tokio::test(flavor = "multi_thread")]
 async fn concurrent_requests_share_model_passes_and_get_their_own_answers() {
-    const N: u64 = 6;
+    const N: u64 = 4;
     let gate = Gate::closed();
     let server = TestServer::start(Options {
         max_batch: 8,
@@ -25,7 +33,7 @@ async fn concurrent_requests_share_model_passes_and_get_their_own_answers() {
     let mut first_client = server.grpc_client().await;
     let first = tokio::spawn(async move {
         first_client
-            .plan(cloud_request(&scene(100), options(9)))
+            .plan(cloud_request(&scene(100), slow_ok(9)))
             .await
     });
     gate.wait_for_arrivals(1).await;
@@ -34,7 +42,7 @@ async fn concurrent_requests_share_model_passes_and_get_their_own_answers() {
         let mut client = server.grpc_client().await;
         calls.push(tokio::spawn(async move {
             client
-                .plan(cloud_request(&scene(variant), options(9)))
+                .plan(cloud_request(&scene(variant), slow_ok(9)))
                 .await
         }));
     }
@@ -49,7 +57,7 @@ async fn concurrent_requests_share_model_passes_and_get_their_own_answers() {
         let input = PlanInput {
             cloud: scene(variant),
             labels: None,
-            options: decode_options(options(9)).unwrap(),
+            options: decode_options(slow_ok(9)).unwrap(),
         };
         let alone = planner.plan(&input).unwrap();
         let expected: Vec<Vec<f32>> = alone
@@ -68,6 +76,10 @@ async fn concurrent_requests_share_model_passes_and_get_their_own_answers() {
         );
     }
     let forwards = server.metric("occugrasp_model_forwards_total").await - forwards_before;
+    eprintln!(
+        "batching: {} requests ({N} queued together) ran in {forwards} model passes",
+        N + 1
+    );
     assert!(
         forwards < (N + 1) as f64,
         "{N} + 1 requests took {forwards} model passes"

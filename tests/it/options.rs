@@ -98,16 +98,17 @@ async fn camera_to_base_adds_base_poses_and_pre_grasps() {
         let b = g.base.as_ref().expect("a base pose");
         let t = &g.translation;
         let expected = [t[0] + 0.2, -t[1], 1.0 - t[2]];
-        for axis in 0..3 {
-            assert!((b.translation[axis] - expected[axis]).abs() < 1e-5);
+        for (got, want) in b.translation.iter().zip(expected) {
+            assert!((got - want).abs() < 1e-5);
         }
         let approach_base = [b.rotation[0], b.rotation[3], b.rotation[6]];
-        for axis in 0..3 {
-            let back = b.translation[axis] - 0.1 * approach_base[axis];
-            assert!(
-                (b.pre_grasp_translation[axis] - back).abs() < 1e-5,
-                "pre-grasp 0.1 m back"
-            );
+        for ((pre, t), a) in b
+            .pre_grasp_translation
+            .iter()
+            .zip(&b.translation)
+            .zip(approach_base)
+        {
+            assert!((pre - (t - 0.1 * a)).abs() < 1e-5, "pre-grasp 0.1 m back");
         }
     }
     // A top-down cone in the base frame: approach close to -z_base.
@@ -243,19 +244,18 @@ async fn a_depth_image_with_an_instance_mask_targets_one_object() {
 }
 
 #[tokio::test(flavor = "multi_thread")]
-async fn a_requested_collision_check_is_reported_never_silently_skipped() {
+async fn the_collision_check_is_on_by_default_and_counts_what_it_removes() {
     let mut body = base(json!({}));
     body.as_object_mut().unwrap().remove("collision_check");
     let answer = plan(body).await;
-    assert_ne!(answer.collision_check, "not_requested");
-    if answer.collision_check == "unavailable" {
-        assert!(
-            answer
-                .warnings
-                .iter()
-                .any(|w| w.contains("no collision check ran")),
-            "{:?}",
-            answer.warnings
-        );
-    }
+    assert_eq!(
+        answer.collision_check, "applied",
+        "collision_check defaults to on"
+    );
+    let unchecked = plan(base(json!({}))).await;
+    assert_eq!(unchecked.collision_check, "not_requested");
+    assert_eq!(
+        answer.removed["collision"] as usize,
+        unchecked.grasps.len() - answer.grasps.len()
+    );
 }

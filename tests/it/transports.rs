@@ -136,7 +136,7 @@ async fn the_three_transports_and_the_planner_agree_exactly() {
 }
 
 #[tokio::test(flavor = "multi_thread")]
-async fn the_same_endpoint_takes_protobuf_and_ply() {
+async fn the_same_endpoint_takes_protobuf_ply_and_npy() {
     let cloud = scene(2);
     let client = reqwest::Client::new();
     let protobuf = client
@@ -161,6 +161,21 @@ async fn the_same_endpoint_takes_protobuf_and_ply() {
     assert_eq!(ply.status(), 200);
     let ply: json::PlanResponse = ply.json().await.unwrap();
     assert_eq!(protobuf.grasps, ply.grasps);
+    use occugrasp::formats::npy::{NpyArray, NpyData, encode_npy};
+    let array = NpyArray {
+        shape: vec![cloud.len(), 3],
+        data: NpyData::F32(cloud.iter().flat_map(|p| [p.x, p.y, p.z]).collect()),
+    };
+    let npy = client
+        .post(common::shared().url("/v1/grasps?seed=4&max_grasps=20&collision_check=false"))
+        .header("content-type", "application/x-npy")
+        .body(encode_npy(&array).unwrap())
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(npy.status(), 200);
+    let npy: json::PlanResponse = npy.json().await.unwrap();
+    assert_eq!(npy.grasps, ply.grasps);
     assert_design_shape(&ply.grasps);
 }
 
