@@ -50,7 +50,8 @@ async fn max_grasps_min_score_and_max_opening_filter_and_count() {
     );
     let mut widths: Vec<f32> = all.grasps.iter().map(|g| g.width).collect();
     widths.sort_by(f32::total_cmp);
-    let opening = widths[widths.len() / 2];
+    // Untrained weights predict many zero widths; the option must be positive.
+    let opening = widths[widths.len() / 2].max(0.001);
     let narrow = plan(base(json!({"max_opening": opening}))).await;
     assert!(!narrow.grasps.is_empty() && narrow.grasps.iter().all(|g| g.width <= opening));
     assert_eq!(
