@@ -421,7 +421,7 @@ impl CloudFile {
     /// The file's points (non-finite ones skipped, as sensors write them for
     /// "no reading").
     pub fn read(self, bytes: &[u8]) -> Result<Vec<Point3>> {
-        let bad = |e: String| ServiceError::InvalidArgument(e);
+        let bad = ServiceError::InvalidArgument;
         match self {
             Self::Ply => crate::formats::ply::read(bytes).map_err(|e| bad(e.to_string())),
             Self::Pcd => crate::formats::pcd::read(bytes).map_err(|e| bad(e.to_string())),

@@ -28,12 +28,14 @@ pub type ModelLoader = Box<dyn FnOnce() -> anyhow::Result<Arc<dyn GraspModel>> +
 pub fn model_loader(config: &crate::service::config::ModelConfig) -> ModelLoader {
     let config = config.clone();
     Box::new(move || {
-        // TODO(model): GraspNet::new / GraspNet::load once the model lands on main.
-        anyhow::bail!(
-            "no model implementation is built in yet (weights {:?}, seed {:?})",
-            config.weights,
-            config.init_seed
-        )
+        let model: Arc<dyn GraspModel> = match config.init_seed {
+            Some(seed) => Arc::new(crate::planner::ServedGraspNet::seeded(
+                crate::model::Config::cpu(),
+                seed,
+            )?),
+            None => Arc::new(crate::planner::ServedGraspNet::load(&config.weights)?),
+        };
+        Ok(model)
     })
 }
 
