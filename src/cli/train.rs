@@ -24,6 +24,10 @@ pub struct Options {
     /// Only write the checkpoint's weights to this file (compact, f16), then exit.
     #[arg(long, value_name = "WEIGHTS")]
     pub export: Option<PathBuf>,
+    /// Only print the AP of this weight file on the fixed seeded scene of the
+    /// shipped-weights test (2 views), then exit.
+    #[arg(long, value_name = "WEIGHTS")]
+    pub fixed_scene_ap: Option<PathBuf>,
     /// Continue from `RUN_DIR/last.safetensors` (same settings required).
     #[arg(long)]
     pub resume: bool,
@@ -36,6 +40,21 @@ pub struct Options {
     /// Training dataset directories (`occugrasp synth` output).
     #[arg(long, num_args = 1.., default_value = "data/train")]
     pub data: Vec<PathBuf>,
+    /// Number of library objects the datasets were made from.
+    #[arg(long, default_value_t = 24)]
+    pub objects: usize,
+    /// Seed of the object library the datasets were made from.
+    #[arg(long, default_value_t = 0)]
+    pub library_seed: u64,
+    /// Label cache directory.
+    #[arg(long, default_value = "data/cache")]
+    pub cache: PathBuf,
+    /// Query voxels sampled per view for the occupancy loss (paper: 15,000).
+    #[arg(long, default_value_t = crate::train::objective::PAPER_QUERY_SAMPLE)]
+    pub max_queries: usize,
+    /// Train without GSNet's mirror / rotation augmentation.
+    #[arg(long)]
+    pub no_augment: bool,
     /// Held-out dataset for validation during training (none: no validation).
     #[arg(long)]
     pub val_data: Option<PathBuf>,
@@ -77,6 +96,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     if args.plot {
         let out = crate::train::curves::plot_run(&args.run_dir, None)?;
         println!("wrote {}", out.display());
+        return Ok(());
+    }
+    if let Some(weights) = &args.fixed_scene_ap {
+        let ap = crate::train::shipped::fixed_scene_ap(weights, 2)?;
+        println!("{}: fixed-scene AP {ap:.3}", weights.display());
         return Ok(());
     }
     crate::train::session::run(&args)
