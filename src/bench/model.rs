@@ -11,6 +11,7 @@ use rand::seq::IndexedRandom;
 use serde::Serialize;
 
 use crate::bench::floor::Floor;
+use crate::bench::process;
 use crate::bench::stats::{Summary, median};
 use crate::geometry::Point3;
 use crate::model::GraspNet;
@@ -24,6 +25,9 @@ pub struct ModelRun {
     pub model_points: usize,
     /// Clouds per forward.
     pub batch: usize,
+    /// Query voxels of the first cloud's local region (the FLOP estimate
+    /// assumes 14 per grasp point).
+    pub query_voxels: usize,
     /// Wall time of one forward, divided by `batch` (ms per cloud).
     pub model_ms: Summary,
     /// Median per-stage time of a forward (ms, whole batch), in execution order.
@@ -33,6 +37,8 @@ pub struct ModelRun {
     pub floor_ms: f64,
     /// Median `model_ms / floor_ms`.
     pub floor_ratio: f64,
+    /// Largest resident set of the process sampled after each forward (MiB).
+    pub rss_mb: Option<f64>,
 }
 
 /// `cloud` sampled without replacement to at most `n` points (seeded), as the
@@ -60,10 +66,16 @@ pub fn run(
     net.infer(&clouds, 0)?;
     let mut per_cloud = Vec::with_capacity(runs);
     let mut stages: BTreeMap<usize, (&'static str, Vec<f64>)> = BTreeMap::new();
+    let (mut query_voxels, mut rss_mb) = (0, None);
     for _ in 0..runs.max(1) {
         let started = Instant::now();
         let out = net.infer(&clouds, 0)?;
         per_cloud.push(started.elapsed().as_secs_f64() * 1e3 / clouds.len() as f64);
+        rss_mb = process::rss_mb().map(|r| rss_mb.map_or(r, |m: f64| m.max(r)));
+        query_voxels = out
+            .first()
+            .and_then(|inf| inf.occupancy.as_ref())
+            .map_or(0, |o| o.centres.len());
         if let Some(first) = out.first() {
             for (i, (name, ms)) in first.stage_ms.iter().enumerate() {
                 stages.entry(i).or_insert((name, Vec::new())).1.push(*ms);
@@ -77,6 +89,7 @@ pub fn run(
         points: cloud.len(),
         model_points: sampled.len(),
         batch: clouds.len(),
+        query_voxels,
         model_ms,
         stage_ms: stages
             .into_values()
@@ -85,6 +98,7 @@ pub fn run(
         model_gflop_per_request: flops / 1e9,
         floor_ms,
         floor_ratio: model_ms.p50 / floor_ms,
+        rss_mb,
     })
 }
 
@@ -122,5 +136,6 @@ mod tests {
         assert!(r.stage_ms.iter().any(|(name, _)| name == "backbone"));
         assert!(r.model_gflop_per_request > 0.0 && r.floor_ms > 0.0 && r.floor_ratio > 0.0);
         assert_eq!(r.model_ms.count, 2);
+        assert!(r.query_voxels > 0 && r.rss_mb.unwrap() > 0.0);
     }
 }
