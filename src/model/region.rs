@@ -10,7 +10,9 @@
 
 use crate::geometry::{Matrix3, Point3, Vector3};
 
-use super::sparse::{VoxelMap, pack_key};
+use rayon::prelude::*;
+
+use crate::geometry::voxel::{VoxelMap, voxel_centre, voxel_key};
 
 /// The cylinder's radius and axial range (m).
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -70,7 +72,7 @@ pub struct QueryVoxels {
     /// Cell centres, same order.
     pub centres: Vec<Point3>,
     /// Key to row.
-    pub index: VoxelMap,
+    pub index: VoxelMap<u32>,
 }
 
 impl QueryVoxels {
@@ -81,11 +83,16 @@ impl QueryVoxels {
         cyl: &Cylinder,
         v: f32,
     ) -> Self {
-        let mut keys = Vec::new();
-        for (p, r) in points.iter().zip(rotations) {
-            cyl.for_each_cell(p, r, v, |k| keys.push(k));
-        }
-        keys.sort_unstable();
+        let mut keys: Vec<[i32; 3]> = points
+            .par_iter()
+            .zip(rotations.par_iter())
+            .flat_map_iter(|(p, r)| {
+                let mut cells = Vec::new();
+                cyl.for_each_cell(p, r, v, |k| cells.push(k));
+                cells
+            })
+            .collect();
+        keys.par_sort_unstable();
         keys.dedup();
         Self::from_keys(keys, v)
     }
@@ -93,23 +100,17 @@ impl QueryVoxels {
     /// Query voxels at the cells containing the given centres (training: a
     /// sampled subset of the region chosen by the caller).
     pub fn from_centres(centres: &[Point3], v: f32) -> Self {
-        let mut keys: Vec<[i32; 3]> = centres
-            .iter()
-            .map(|c| [c.x, c.y, c.z].map(|x| (x / v).floor() as i32))
-            .collect();
+        let mut keys: Vec<[i32; 3]> = centres.iter().map(|c| voxel_key(c, v)).collect();
         keys.sort_unstable();
         keys.dedup();
         Self::from_keys(keys, v)
     }
 
     fn from_keys(keys: Vec<[i32; 3]>, v: f32) -> Self {
-        let centres = keys
-            .iter()
-            .map(|k| Point3::from(k.map(|i| (i as f32 + 0.5) * v)))
-            .collect();
+        let centres = keys.iter().map(|&k| voxel_centre(k, v)).collect();
         let mut index = VoxelMap::with_capacity_and_hasher(keys.len(), Default::default());
         for (row, k) in keys.iter().enumerate() {
-            index.insert(pack_key(0, *k), row as u32);
+            index.insert(*k, row as u32);
         }
         Self {
             voxel_size: v,
@@ -134,7 +135,7 @@ impl QueryVoxels {
     pub fn in_cylinder(&self, centre: &Point3, rot: &Matrix3, cyl: &Cylinder, out: &mut Vec<u32>) {
         out.clear();
         cyl.for_each_cell(centre, rot, self.voxel_size, |k| {
-            if let Some(&row) = self.index.get(&pack_key(0, k)) {
+            if let Some(&row) = self.index.get(&k) {
                 out.push(row);
             }
         });
@@ -154,50 +155,10 @@ impl QueryVoxels {
     }
 }
 
-/// For each query point, the index of the nearest of `points` (ties: lower
-/// index). A uniform grid of edge `cell` answers from the 27 cells around the
-/// query when a point lies within `cell` (always, for query voxels and the
-/// grasp points whose cylinders made them, when `cell` ≥ the cylinder's
-/// reach); farther queries fall back to a full scan. `points` must not be empty.
-pub fn nearest_points(points: &[Point3], queries: &[Point3], cell: f32) -> Vec<u32> {
-    let key = |p: &Point3| [p.x, p.y, p.z].map(|v| (v / cell).floor() as i32);
-    let mut grid: std::collections::HashMap<[i32; 3], Vec<u32>> = std::collections::HashMap::new();
-    for (i, p) in points.iter().enumerate() {
-        grid.entry(key(p)).or_default().push(i as u32);
-    }
-    let scan = |q: &Point3, ids: &mut dyn Iterator<Item = u32>| -> Option<(f32, u32)> {
-        let mut best: Option<(f32, u32)> = None;
-        for i in ids {
-            let d = (points[i as usize] - q).norm_squared();
-            if best.is_none_or(|(bd, bi)| d < bd || (d == bd && i < bi)) {
-                best = Some((d, i));
-            }
-        }
-        best
-    };
-    queries
-        .iter()
-        .map(|q| {
-            let k = key(q);
-            let mut near = (-1..=1)
-                .flat_map(|dx| (-1..=1).flat_map(move |dy| (-1..=1).map(move |dz| [dx, dy, dz])));
-            let mut ids = near
-                .by_ref()
-                .filter_map(|d| grid.get(&[k[0] + d[0], k[1] + d[1], k[2] + d[2]]))
-                .flatten()
-                .copied();
-            match scan(q, &mut ids) {
-                Some((d, i)) if d <= cell * cell => i,
-                _ => scan(q, &mut (0..points.len() as u32)).map_or(0, |(_, i)| i),
-            }
-        })
-        .collect()
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::model::approach::rotation_from_approach;
+    use crate::grasp::views::rotation_from_approach;
 
     #[test]
     fn cylinder_cells_are_exactly_the_centres_inside() {
@@ -231,28 +192,5 @@ mod tests {
         assert_eq!(got, expect);
         // π r² (d_max − d_min) / v³ ≈ 393 cells.
         assert!((350..440).contains(&got.len()), "{}", got.len());
-    }
-
-    #[test]
-    fn nearest_points_match_brute_force() {
-        use rand::{Rng, SeedableRng};
-        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(2);
-        let mut pt = || {
-            Point3::new(
-                rng.random_range(-0.3..0.3),
-                rng.random_range(-0.3..0.3),
-                rng.random_range(0.4..0.6),
-            )
-        };
-        let points: Vec<Point3> = (0..200).map(|_| pt()).collect();
-        let queries: Vec<Point3> = (0..500).map(|_| pt()).collect();
-        let got = nearest_points(&points, &queries, 0.07);
-        for (q, &g) in queries.iter().zip(&got) {
-            let best = points
-                .iter()
-                .map(|p| (p - q).norm_squared())
-                .fold(f32::INFINITY, f32::min);
-            assert_eq!((points[g as usize] - q).norm_squared(), best);
-        }
     }
 }
