@@ -81,6 +81,25 @@ struct Tally {
     first_error: Option<String>,
 }
 
+/// The model's share of an answer's timings: the stages named `model.*` when
+/// the server prefixes them so, else the stages listed in `model_stages`.
+pub fn model_time(timings_ms: &[(String, f64)], model_stages: &[String]) -> f64 {
+    let prefixed = timings_ms
+        .iter()
+        .any(|(stage, _)| stage.starts_with(MODEL_PREFIX));
+    timings_ms
+        .iter()
+        .filter(|(stage, _)| match prefixed {
+            true => stage.starts_with(MODEL_PREFIX),
+            false => model_stages.contains(stage),
+        })
+        .map(|(_, ms)| ms)
+        .sum()
+}
+
+/// The prefix the service gives the model's stages in `timings_ms`.
+const MODEL_PREFIX: &str = "model.";
+
 /// Runs `call` from `concurrency` concurrent callers within `bounds`;
 /// `model_stages` names the stages of the answers' timings that are model time.
 pub async fn closed_loop<F, Fut>(
@@ -131,12 +150,7 @@ where
                 match result {
                     Ok(reply) => {
                         let server: f64 = reply.timings_ms.iter().map(|(_, v)| v).sum();
-                        let model: f64 = reply
-                            .timings_ms
-                            .iter()
-                            .filter(|(stage, _)| model_stages.contains(stage))
-                            .map(|(_, v)| v)
-                            .sum();
+                        let model = model_time(&reply.timings_ms, &model_stages);
                         t.latencies.push(ms);
                         t.model.push(model);
                         t.overhead.push(ms - model);
@@ -230,6 +244,24 @@ mod tests {
         assert!(cell.overhead_ms.p50 > 0.0 && cell.outside_server_ms.max < cell.overhead_ms.max);
         assert!(cell.throughput_rps > 0.0);
         assert!(cell.rss_mb_max.unwrap() > 0.0);
+    }
+
+    #[test]
+    fn model_time_prefers_the_model_prefix() {
+        let stages = ["backbone".to_owned(), "decode".to_owned()];
+        let t = |pairs: &[(&str, f64)]| -> Vec<(String, f64)> {
+            pairs.iter().map(|(k, v)| ((*k).to_owned(), *v)).collect()
+        };
+        let prefixed = t(&[
+            ("decode", 1.0),
+            ("model.backbone", 10.0),
+            ("model.decode", 2.0),
+            ("queue", 4.0),
+        ]);
+        assert_eq!(model_time(&prefixed, &stages), 12.0);
+        let plain = t(&[("backbone", 10.0), ("decode", 2.0), ("queue", 4.0)]);
+        assert_eq!(model_time(&plain, &stages), 12.0);
+        assert_eq!(model_time(&[], &stages), 0.0);
     }
 
     #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

@@ -201,13 +201,15 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 json,
                 &format!(
                     "model, {n} points ({} to the model), batch {batch}: p50 {:.1} ms per cloud (p90 {:.1}), \
-                 {:.3} GFLOP -> floor {:.1} ms, {:.2}x the floor  [{}]",
+                 {:.3} GFLOP -> floor {:.1} ms, {:.2}x the floor; {} query voxels; RSS {:.0} MiB  [{}]",
                     r.model_points,
                     r.model_ms.p50,
                     r.model_ms.p90,
                     r.model_gflop_per_request,
                     r.floor_ms,
                     r.floor_ratio,
+                    r.query_voxels,
+                    r.rss_mb.unwrap_or(f64::NAN),
                     load_note()
                 ),
             );
