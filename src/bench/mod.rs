@@ -7,6 +7,8 @@
 //! - [`floor`]: the matrix-product rate on the model's own shapes.
 //! - [`load`]: the closed-loop load generator (latency, throughput).
 //! - [`model`]: `GraspNet::infer` alone, per stage, against the floor.
+//! - [`server`]: the in-process server under test (the service's own startup).
+//! - [`transport`]: gRPC, HTTP and zenoh benchmark clients.
 //!
 //! Speed is measured here and in `benches/`, never asserted by timed tests:
 //! the tests of these modules check the arithmetic, not the clock.
@@ -15,4 +17,6 @@ pub mod floor;
 pub mod load;
 pub mod model;
 pub mod process;
+pub mod server;
 pub mod stats;
+pub mod transport;
