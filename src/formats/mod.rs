@@ -1,5 +1,6 @@
-//! Point-cloud and grasp file formats: NPY (arrays, graspnetAPI grasp rows), PLY, PCD.
+//! File formats: NPY (arrays, graspnetAPI grasp rows), PLY, PCD, and PNG output.
 
 pub mod npy;
 pub mod pcd;
 pub mod ply;
+pub mod png;

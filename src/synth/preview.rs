@@ -6,7 +6,6 @@ use crate::geometry::{Point3, Vector3};
 use crate::grasp::Grasp;
 use crate::synth::dataset::ViewRecord;
 use crate::synth::render::Intrinsics;
-use anyhow::Context;
 use std::path::Path;
 
 /// An RGB image, row-major.
@@ -51,19 +50,7 @@ impl Image {
 
     /// Writes an 8-bit RGB PNG.
     pub fn write_png(&self, path: &Path) -> anyhow::Result<()> {
-        let file =
-            std::fs::File::create(path).with_context(|| format!("creating {}", path.display()))?;
-        let mut encoder = png::Encoder::new(
-            std::io::BufWriter::new(file),
-            self.width as u32,
-            self.height as u32,
-        );
-        encoder.set_color(png::ColorType::Rgb);
-        encoder.set_depth(png::BitDepth::Eight);
-        let mut writer = encoder.write_header()?;
-        let bytes: Vec<u8> = self.rgb.iter().flatten().copied().collect();
-        writer.write_image_data(&bytes)?;
-        Ok(())
+        crate::formats::png::write_rgb(path, self.width, self.height, &self.rgb)
     }
 }
 

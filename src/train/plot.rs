@@ -8,8 +8,6 @@
 
 use std::path::Path;
 
-use anyhow::Context;
-
 /// One named curve: (x, y) points in x order.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Series {
@@ -107,19 +105,7 @@ impl Canvas {
 
     /// Writes the canvas as an 8-bit RGB PNG.
     pub fn save_png(&self, path: &Path) -> anyhow::Result<()> {
-        let file =
-            std::fs::File::create(path).with_context(|| format!("creating {}", path.display()))?;
-        let mut encoder = png::Encoder::new(
-            std::io::BufWriter::new(file),
-            self.width as u32,
-            self.height as u32,
-        );
-        encoder.set_color(png::ColorType::Rgb);
-        encoder.set_depth(png::BitDepth::Eight);
-        let mut writer = encoder.write_header()?;
-        let bytes: Vec<u8> = self.pixels.iter().flatten().copied().collect();
-        writer.write_image_data(&bytes)?;
-        Ok(())
+        crate::formats::png::write_rgb(path, self.width, self.height, &self.pixels)
     }
 }
 
