@@ -1,7 +1,7 @@
 //! Criterion benchmarks of the hot kernels (`cargo bench --bench kernels`),
 //! on small seeded inputs sized like one 20,000-point request of the `cpu`
 //! preset: sparse convolution (forward, forward + backward), scatter-max,
-//! bilinear sampling, the 2D plane convolution, set abstraction, FPS, NMS,
+//! bilinear sampling, the 2D plane convolution (the fused op and candle's), set abstraction, FPS, NMS,
 //! voxel hashing, the collision check, and input decoding. Measurement times
 //! are short so the whole run stays bounded on a shared 2-core machine; read
 //! each figure with the machine's load in mind (`uptime`).
@@ -31,6 +31,7 @@ use occugrasp::grasp::nms::{NmsConfig, grasp_nms};
 use occugrasp::grasp::views::{angle_bin, rotation_from_approach};
 use occugrasp::model::bilinear::bilinear;
 use occugrasp::model::params::Builder;
+use occugrasp::model::plane_conv::plane_conv;
 use occugrasp::model::scatter_max::{ScatterPairs, scatter_max};
 use occugrasp::model::shape::ShapeEncoder;
 use occugrasp::model::sparse::{VoxelLevel, sparse_conv, submanifold, unique_sites};
@@ -135,18 +136,42 @@ fn bilinear_bench(c: &mut Criterion) {
 }
 
 fn plane_conv_bench(c: &mut Criterion) {
-    // The cpu preset's plane encoder layers: 9 planes of 32×32, 3×3 kernels.
-    let mut group = c.benchmark_group("plane_conv2d_3x3_9x32x32");
+    // The cpu preset's plane encoder layers: one encoder's 3 planes of 32×32,
+    // 3×3 kernels; the fused channels-last op next to candle's NCHW conv2d.
+    let mut group = c.benchmark_group("plane_conv2d_3x3_3x32x32");
     for (cin, cout) in [(33usize, 16usize), (16, 16)] {
-        let x = Var::from_tensor(&random_tensor(&[9, cin, 32, 32], 6)).unwrap();
+        let x = Var::from_tensor(&random_tensor(&[3, 32, 32, cin], 6)).unwrap();
+        let x_nchw = Var::from_tensor(&random_tensor(&[3, cin, 32, 32], 6)).unwrap();
         let w = Var::from_tensor(&random_tensor(&[cout, cin, 3, 3], 7)).unwrap();
+        let bias = Var::from_tensor(&random_tensor(&[cout], 8)).unwrap();
         let name = format!("{cin}to{cout}");
-        group.bench_function(BenchmarkId::new("forward", &name), |b| {
-            b.iter(|| black_box(x.as_tensor().conv2d(w.as_tensor(), 1, 1, 1, 1).unwrap()))
-        });
-        group.bench_function(BenchmarkId::new("forward_backward", &name), |b| {
+        group.bench_function(BenchmarkId::new("fused_forward", &name), |b| {
             b.iter(|| {
-                let y = x.as_tensor().conv2d(w.as_tensor(), 1, 1, 1, 1).unwrap();
+                black_box(plane_conv(x.as_tensor(), w.as_tensor(), bias.as_tensor(), true).unwrap())
+            })
+        });
+        group.bench_function(BenchmarkId::new("fused_forward_backward", &name), |b| {
+            b.iter(|| {
+                let y = plane_conv(x.as_tensor(), w.as_tensor(), bias.as_tensor(), true).unwrap();
+                black_box(y.sum_all().unwrap().backward().unwrap())
+            })
+        });
+        group.bench_function(BenchmarkId::new("candle_forward", &name), |b| {
+            b.iter(|| {
+                black_box(
+                    x_nchw
+                        .as_tensor()
+                        .conv2d(w.as_tensor(), 1, 1, 1, 1)
+                        .unwrap(),
+                )
+            })
+        });
+        group.bench_function(BenchmarkId::new("candle_forward_backward", &name), |b| {
+            b.iter(|| {
+                let y = x_nchw
+                    .as_tensor()
+                    .conv2d(w.as_tensor(), 1, 1, 1, 1)
+                    .unwrap();
                 black_box(y.sum_all().unwrap().backward().unwrap())
             })
         });

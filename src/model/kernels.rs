@@ -143,3 +143,22 @@ pub fn split_ranges(n: usize, parts: usize) -> Vec<std::ops::Range<usize>> {
     }
     out
 }
+
+/// Adds `bias` to every `bias.len()`-wide row of `rows`, then applies ReLU
+/// when `relu` (branch-free, so the loops vectorise: a conditional store here
+/// used to cost more than the gemm before it).
+pub fn bias_relu<T: Real>(rows: &mut [T], bias: &[T], relu: bool) {
+    let zero = T::from_f64(0.0);
+    for row in rows.chunks_exact_mut(bias.len()) {
+        if relu {
+            for (v, &b) in row.iter_mut().zip(bias) {
+                let s = *v + b;
+                *v = if s > zero { s } else { zero };
+            }
+        } else {
+            for (v, &b) in row.iter_mut().zip(bias) {
+                *v += b;
+            }
+        }
+    }
+}

@@ -13,7 +13,9 @@ use candle_core::backend::BackendStorage;
 use candle_core::{CpuStorage, CustomOp3, Layout, Result, Shape, Tensor, WithDType};
 use rayon::prelude::*;
 
-use super::kernels::{MatRef, Real, contiguous, matmul, split_ranges, to_vec, with_real};
+use super::kernels::{
+    MatRef, Real, bias_relu, contiguous, matmul, split_ranges, to_vec, with_real,
+};
 
 /// Rows per parallel block.
 const BLOCK_ROWS: usize = 1024;
@@ -41,14 +43,7 @@ fn forward<T: Real>(x: &[T], w: &[T], b: &[T], n: usize, k: usize, m: usize, rel
                 m,
                 k,
             );
-            for row in dst.chunks_mut(m) {
-                for (v, &bias) in row.iter_mut().zip(b) {
-                    *v += bias;
-                    if relu && *v < zero {
-                        *v = zero;
-                    }
-                }
-            }
+            bias_relu(dst, b, relu);
         });
     out
 }

@@ -4,9 +4,10 @@
 //! except reading and writing weights.
 //!
 //! Layout, bottom up:
-//! - [`kernels`], [`sparse`], [`scatter_max`], [`bilinear`], [`linear`]: the custom
-//!   candle ops (fused sparse convolution, scatter-max, bilinear sampling, fused
-//!   dense + bias + ReLU), each with
+//! - [`kernels`], [`sparse`], [`scatter_max`], [`bilinear`], [`linear`],
+//!   [`plane_conv`]: the custom candle ops (fused sparse convolution,
+//!   scatter-max, bilinear sampling, fused dense + bias + ReLU, channels-last
+//!   2D convolution + bias + ReLU), each with
 //!   a hand-written backward and a reference test.
 //! - [`params`]: the named parameter store, dense / batch-norm / conv layers.
 //! - [`backbone`], [`triplane`], [`region`], [`shape`]: the network's parts.
@@ -24,6 +25,7 @@ pub mod linear;
 pub mod net;
 pub mod output;
 pub mod params;
+pub mod plane_conv;
 pub mod region;
 pub mod scatter_max;
 pub mod shape;

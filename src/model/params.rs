@@ -11,11 +11,12 @@ use std::collections::BTreeMap;
 use std::rc::Rc;
 use std::sync::Arc;
 
-use candle_core::{D, DType, Device, Result, Tensor, Var};
+use candle_core::{DType, Device, Result, Tensor, Var};
 use rand::SeedableRng;
 use rand_distr::{Distribution, Normal};
 
 use super::linear::linear;
+use super::plane_conv::plane_conv;
 use super::sparse::{KernelMap, sparse_conv};
 
 /// Training (batch statistics, raw weights, differentiable) or inference
@@ -280,7 +281,8 @@ impl ConvBn {
     }
 }
 
-/// A 2D convolution with bias on NCHW planes (same padding, stride 1).
+/// A 2D convolution with bias on channels-last planes `(N, H, W, C)` (same
+/// padding, stride 1), one fused op ([`plane_conv`]).
 #[derive(Clone, Debug)]
 pub struct Conv2d {
     pub weight: Tensor,
@@ -295,9 +297,8 @@ impl Conv2d {
         })
     }
 
-    pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        let k = self.weight.dim(D::Minus1)?;
-        let y = x.conv2d(&self.weight, k / 2, 1, 1, 1)?;
-        y.broadcast_add(&self.bias.reshape((1, (), 1, 1))?)
+    /// `conv(x) + b`, then ReLU when `relu`.
+    pub fn forward(&self, x: &Tensor, relu: bool) -> Result<Tensor> {
+        plane_conv(x, &self.weight, &self.bias, relu)
     }
 }

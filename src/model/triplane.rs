@@ -112,12 +112,12 @@ impl PlaneEncoder {
     }
 
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        let mut x = self.stem.forward(x)?.relu()?;
+        let mut x = self.stem.forward(x, true)?;
         for (c1, c2) in &self.blocks {
-            let h = c2.forward(&c1.forward(&x)?.relu()?)?;
+            let h = c2.forward(&c1.forward(&x, true)?, false)?;
             x = (x + h)?.relu()?;
         }
-        self.out.forward(&x)
+        self.out.forward(&x, false)
     }
 }
 
@@ -240,10 +240,8 @@ impl TriPlane {
             Tensor::from_vec(counts, (3, b_n * k_n, h, h, 1), &Device::Cpu)?.to_dtype(dtype)?;
         let mut encoded = Vec::with_capacity(3);
         for (i, enc) in self.encoders.iter().enumerate() {
-            let x = Tensor::cat(&[&pooled.get(i)?, &density.get(i)?], 3)?
-                .permute((0, 3, 1, 2))?
-                .contiguous()?;
-            encoded.push(enc.forward(&x)?.permute((0, 2, 3, 1))?.contiguous()?);
+            let x = Tensor::cat(&[&pooled.get(i)?, &density.get(i)?], 3)?;
+            encoded.push(enc.forward(&x)?);
         }
         Ok(EncodedPlanes {
             planes: Tensor::cat(&encoded, 0)?,
