@@ -400,6 +400,22 @@ fn collision_free(
     cloud: &workspace::Preprocessed,
     occupancy: Option<&Occupancy>,
 ) -> impl Fn(&Grasp) -> bool {
+    let table = cloud.table.map(|plane| TablePlane {
+        normal: plane.normal,
+        offset: -plane.offset,
+        clearance: -TABLE_TOLERANCE,
+    });
+    collision_filter(&cloud.points, occupancy, table)
+}
+
+/// Accepts the grasps that collide with neither `points`, nor the occupied
+/// voxels of `occupancy` (p ≥ [`OCCUPIED_PROBABILITY`]; None: observed points
+/// only, GSNet's check), nor the `table`. One detector, built once.
+pub fn collision_filter(
+    points: &[Point3],
+    occupancy: Option<&Occupancy>,
+    table: Option<TablePlane>,
+) -> impl Fn(&Grasp) -> bool + use<> {
     let occupied: Vec<Point3> = occupancy
         .map(|o| {
             o.centres
@@ -410,12 +426,7 @@ fn collision_free(
                 .collect()
         })
         .unwrap_or_default();
-    let detector = CollisionDetector::new(&cloud.points, &occupied, CollisionConfig::default());
-    let table = cloud.table.map(|plane| TablePlane {
-        normal: plane.normal,
-        offset: -plane.offset,
-        clearance: -TABLE_TOLERANCE,
-    });
+    let detector = CollisionDetector::new(points, &occupied, CollisionConfig::default());
     move |grasp| detector.check_with_table(grasp, table.as_ref()).is_none()
 }
 

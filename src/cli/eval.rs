@@ -1,7 +1,9 @@
 //! `occugrasp eval`: GraspNet AP (and occupancy IoU / F1) of a planner on one
 //! or more stored splits of the synthetic benchmark.
 
-use crate::eval::planners::{GraspFiles, GraspSource, ModelPlanner, Oracle, RandomPlanner};
+use crate::eval::planners::{
+    CollisionCheck, GraspFiles, GraspSource, ModelPlanner, Oracle, RandomPlanner,
+};
 use crate::eval::run::{SplitResult, evaluate_dataset};
 use crate::synth::dataset::read_manifest;
 use crate::synth::library::{LibrarySource, SplitArg};
@@ -40,6 +42,11 @@ pub struct Args {
     /// Weight file of `--planner model` (safetensors written by training).
     #[arg(long)]
     pub weights: Option<PathBuf>,
+    /// Collision check on the model's grasps before scoring: none, the
+    /// observed points (GSNet's CD), or observed + predicted occupancy (the
+    /// paper's CD). Both checks also drop grasps under the table.
+    #[arg(long, value_enum, default_value = "none")]
+    pub collision_check: CollisionCheck,
     /// Most views scored per split.
     #[arg(long, default_value_t = usize::MAX)]
     pub views: usize,
@@ -65,6 +72,10 @@ pub struct Args {
 
 /// Runs `occugrasp eval`.
 pub fn run(args: Args) -> anyhow::Result<()> {
+    let net = match (args.planner, &args.weights) {
+        (PlannerArg::Model, Some(path)) => Some(crate::model::net::GraspNet::load(path)?),
+        _ => None,
+    };
     let mut results: Vec<SplitResult> = Vec::new();
     for dir in &args.data {
         let manifest = read_manifest(dir)?;
@@ -78,6 +89,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             names == manifest.objects,
             "{}: the dataset was made from another object library (check --objects / --library-seed)",
             dir.display()
+        );
+        anyhow::ensure!(
+            args.collision_check == CollisionCheck::None || args.planner == PlannerArg::Model,
+            "--collision-check applies to --planner model only"
         );
         let mut planner: Box<dyn GraspSource> = match (args.planner, &args.grasps) {
             (_, Some(root)) => Box::new(GraspFiles {
@@ -93,13 +108,13 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 seed: args.seed,
             }),
             (PlannerArg::Model, None) => {
-                let path = args
-                    .weights
+                let net = net
                     .as_ref()
                     .context("--planner model needs --weights FILE")?;
                 Box::new(ModelPlanner {
-                    net: crate::model::net::GraspNet::load(path)?,
+                    net,
                     seed: args.seed,
+                    collision: args.collision_check,
                 })
             }
         };

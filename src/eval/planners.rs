@@ -2,12 +2,15 @@
 //! grasp files, and (through [`GraspSource`]) any in-process planner such as
 //! the model.
 
+use crate::geometry::workspace::sample_indices;
 use crate::geometry::{Isometry3, Point3, Vector3};
+use crate::grasp::collision::TablePlane;
 use crate::grasp::views::{
     NUM_ANGLES, NUM_DEPTHS, angle_bin, depth_bin, rotation_from_approach, template_views,
 };
 use crate::grasp::{GRASP_HEIGHT, Grasp, MAX_WIDTH};
 use crate::model::output::Inference;
+use crate::planner::collision_filter;
 use crate::synth::collide::SceneCollider;
 use crate::synth::labels::GRASPS_PER_POINT;
 use crate::synth::objects::ObjectModel;
@@ -217,18 +220,50 @@ impl GraspSource for GraspFiles {
     }
 }
 
+/// The collision check applied to the model's grasps before scoring (the
+/// paper's "+CD" rows; the server's `collision_check` is the `occupancy`
+/// check for the full model and `observed` for the ablation).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, clap::ValueEnum)]
+pub enum CollisionCheck {
+    /// No check: the network's grasps as they are.
+    #[default]
+    None,
+    /// Against the observed points and the table (GSNet's CD).
+    Observed,
+    /// Against the observed points, the predicted occupied voxels and the
+    /// table (the paper's CD; needs the full model).
+    Occupancy,
+}
+
+/// The scene's table (z = 0 of the table frame, normal +z) in the camera
+/// frame, with no clearance.
+pub fn table_in_camera(table_from_camera: &Isometry3) -> TablePlane {
+    let camera_from_table = table_from_camera.inverse();
+    let normal = camera_from_table.rotation * Vector3::z();
+    TablePlane {
+        normal,
+        offset: normal.dot(&camera_from_table.translation.vector),
+        clearance: 0.0,
+    }
+}
+
 /// The network, in process: each view's cropped cloud is sampled to the
 /// model's `num_points` (without replacement, padded with random repeats when
 /// short, as GSNet does), then `GraspNet::infer` gives grasps and, for the
 /// full variant, the occupancy of its query voxels (scored as IoU / F1).
-pub struct ModelPlanner {
+/// With a [`CollisionCheck`], grasps that collide with the view's whole
+/// observed cloud (and the predicted occupancy) or dip under the known table
+/// plane are dropped, through the planner's own filter.
+pub struct ModelPlanner<'a> {
     /// The loaded network.
-    pub net: crate::model::net::GraspNet,
+    pub net: &'a crate::model::net::GraspNet,
     /// Seed of the point sampling and of the model's FPS.
     pub seed: u64,
+    /// Collision check before scoring.
+    pub collision: CollisionCheck,
 }
 
-impl GraspSource for ModelPlanner {
+impl GraspSource for ModelPlanner<'_> {
     fn name(&self) -> String {
         format!("model:{}", self.net.config().preset)
     }
@@ -242,17 +277,50 @@ impl GraspSource for ModelPlanner {
             view.view_index
         );
         let seed = self.seed ^ ((view.scene_index as u64) << 20) ^ view.view_index as u64;
-        let mut rng = ChaCha8Rng::seed_from_u64(seed);
-        let n = self.net.config().num_points;
-        let mut order: Vec<usize> = (0..points.len()).collect();
-        order.shuffle(&mut rng);
-        order.truncate(n);
-        while order.len() < n {
-            order.push(rng.random_range(0..points.len()));
+        let sampled: Vec<Point3> = sample_indices(points.len(), self.net.config().num_points, seed)
+            .iter()
+            .map(|&i| points[i])
+            .collect();
+        let mut inference = self
+            .net
+            .infer(&[&sampled], seed)?
+            .pop()
+            .ok_or_else(|| anyhow::anyhow!("the model returned no result"))?;
+        let occupancy = match (self.collision, &inference.occupancy) {
+            (CollisionCheck::None, _) => return Ok(inference),
+            (CollisionCheck::Observed, _) => None,
+            (CollisionCheck::Occupancy, Some(occupancy)) => Some(occupancy),
+            (CollisionCheck::Occupancy, None) => {
+                anyhow::bail!("--collision-check occupancy needs a model that predicts occupancy")
+            }
+        };
+        let table = table_in_camera(&view.table_from_camera);
+        let keep = collision_filter(points, occupancy, Some(table));
+        inference.grasps.retain(|g| keep(g));
+        Ok(inference)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::geometry::UnitQuaternion;
+
+    #[test]
+    fn the_table_plane_in_camera_measures_height_above_the_table() {
+        let table_from_camera = Isometry3::from_parts(
+            nalgebra::Translation3::new(0.1, -0.2, 0.6),
+            UnitQuaternion::from_euler_angles(2.5, 0.3, -0.7),
+        );
+        let table = table_in_camera(&table_from_camera);
+        let camera_from_table = table_from_camera.inverse();
+        for (p, height) in [
+            (Point3::new(0.0, 0.0, 0.1), 0.1),
+            (Point3::new(0.3, -0.1, 0.0), 0.0),
+            (Point3::new(-0.2, 0.4, -0.05), -0.05),
+        ] {
+            let in_camera = camera_from_table * p;
+            assert!((table.height(&in_camera) - height).abs() < 1e-5, "{p:?}");
         }
-        let sampled: Vec<Point3> = order.iter().map(|&i| points[i]).collect();
-        let mut out = self.net.infer(&[&sampled], seed)?;
-        out.pop()
-            .ok_or_else(|| anyhow::anyhow!("the model returned no result"))
     }
 }

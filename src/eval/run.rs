@@ -111,7 +111,7 @@ pub fn evaluate_dataset(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::eval::planners::{ModelPlanner, Oracle, RandomPlanner};
+    use crate::eval::planners::{CollisionCheck, ModelPlanner, Oracle, RandomPlanner};
     use crate::synth::dataset::generate_all;
     use crate::synth::dataset::tests::{ToySource, toy_manifest};
 
@@ -137,10 +137,19 @@ mod tests {
         assert!(rr.ap.ap() <= r.ap.ap());
         let net =
             crate::model::net::GraspNet::new(crate::model::config::Config::tiny(), 0).unwrap();
-        let mut model = ModelPlanner { net, seed: 0 };
+        let mut model = ModelPlanner {
+            net: &net,
+            seed: 0,
+            collision: CollisionCheck::None,
+        };
         let m = evaluate_dataset(&dir, &source, &mut model, 10, &|| {}).unwrap();
         assert_eq!(m.ap.views(), 1);
         assert_eq!(m.occupancy_views, 1);
+        for collision in [CollisionCheck::Observed, CollisionCheck::Occupancy] {
+            let mut checked = ModelPlanner { collision, ..model };
+            let c = evaluate_dataset(&dir, &source, &mut checked, 10, &|| {}).unwrap();
+            assert_eq!(c.ap.views(), 1, "{collision:?}");
+        }
         assert!(m.occupancy.total() > 0);
         let _ = std::fs::remove_dir_all(&dir);
     }

@@ -15,59 +15,26 @@ use anyhow::Context;
 use candle_core::DType;
 
 use super::adam::AdamParams;
-use super::data::{SplitData, TrainSet, sample_indices};
+use super::data::{SplitData, TrainSet};
 use super::loss::LossWeights;
 use super::objective::GraspObjective;
 use super::trainer::{Figures, LoopSettings, Summary, train};
 use crate::cli::train::Options;
-use crate::eval::planners::{GraspSource, ViewInput};
+use crate::eval::planners::{CollisionCheck, ModelPlanner};
 use crate::eval::run::evaluate_dataset;
-use crate::geometry::Point3;
-use crate::model::{Config, GraspNet, Inference, Variant};
-use rand::SeedableRng;
+use crate::model::{Config, GraspNet, Variant};
 
 /// Checkpoint file name inside a run directory.
 pub const CHECKPOINT: &str = "last.safetensors";
 
-/// The model as a grasp source for the evaluator: the view's (already
-/// cropped) cloud sampled to the preset's point count with a fixed seed, then
-/// inference.
-pub struct ModelPlanner<'a> {
-    pub net: &'a GraspNet,
-    pub seed: u64,
-}
-
-impl GraspSource for ModelPlanner<'_> {
-    fn name(&self) -> String {
-        format!(
-            "model ({} {})",
-            self.net.config().preset,
-            self.net.config().variant
-        )
-    }
-
-    fn plan(&mut self, view: &ViewInput) -> anyhow::Result<Inference> {
-        let n = self.net.config().num_points;
-        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(self.seed);
-        let points: Vec<Point3> = sample_indices(view.cloud.points.len(), n, &mut rng)
-            .iter()
-            .map(|&i| view.cloud.points[i])
-            .collect();
-        anyhow::ensure!(
-            !points.is_empty(),
-            "view {} of scene {} has no points",
-            view.view_index,
-            view.scene_index
-        );
-        let mut out = self.net.infer(&[points.as_slice()], self.seed)?;
-        out.pop().context("the model returned no result")
-    }
-}
-
 /// AP, AP_0.8, AP_0.4 (in %, as the evaluator reports them) and, for the full
 /// model, IoU and F1 of the first `views` views of `split`.
 pub fn validate(net: &GraspNet, split: &SplitData, views: usize) -> anyhow::Result<Figures> {
-    let mut planner = ModelPlanner { net, seed: 0 };
+    let mut planner = ModelPlanner {
+        net,
+        seed: 0,
+        collision: CollisionCheck::None,
+    };
     let r = evaluate_dataset(
         &split.dir,
         split.source.as_ref(),
