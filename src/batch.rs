@@ -1,7 +1,10 @@
 //! Dynamic batching, Triton-like: concurrent requests wait in one bounded
-//! queue; a batch closes at `max_batch` requests or `max_delay` after its
-//! first request, whichever comes first; batches run in FIFO order on
-//! dedicated worker threads, never on the async runtime.
+//! queue; when a worker is free, a batch takes every request already queued
+//! (up to `max_batch`) and, only while it is short, waits up to `max_delay`
+//! after its first request for more. The default delay is 0: a lone request
+//! never waits, and requests that arrive during a forward form the next
+//! batch. Batches run in FIFO order on dedicated worker threads, never on the
+//! async runtime.
 //!
 //! - A full queue refuses at once ([`BatchError::QueueFull`]); nothing waits
 //!   unboundedly.
@@ -33,7 +36,8 @@ use crate::service::metrics::Histogram;
 pub struct BatchConfig {
     /// A batch closes when it holds this many requests.
     pub max_batch: usize,
-    /// ... or this long after its first request arrived.
+    /// ... or this long after its first request arrived (0: take what is
+    /// queued and go).
     pub max_delay: Duration,
     /// Requests waiting for a batch, at most; more are refused.
     pub queue_capacity: usize,
@@ -45,7 +49,7 @@ impl Default for BatchConfig {
     fn default() -> Self {
         Self {
             max_batch: 8,
-            max_delay: Duration::from_millis(5),
+            max_delay: Duration::ZERO,
             queue_capacity: 64,
             workers: 1,
         }
@@ -468,6 +472,30 @@ mod tests {
             .unwrap();
         assert_eq!((answer.output, answer.batch_size), (30, 1));
         assert_eq!(seen.lock().unwrap().len(), 1);
+    }
+
+    #[tokio::test]
+    async fn with_no_delay_a_lone_request_goes_at_once_and_a_busy_worker_batches_the_queue() {
+        let (handler, started, release) = gated();
+        let batcher = Arc::new(Batcher::start(config(8, Duration::ZERO, 16), handler));
+        let submit = |x: u32| {
+            let batcher = batcher.clone();
+            tokio::spawn(async move { batcher.submit(x, far_deadline()).await })
+        };
+        let first = submit(1);
+        assert_eq!(next_started(&started).await, vec![1], "no wait for company");
+        let queued: Vec<_> = (2..=4).map(submit).collect();
+        while batcher.queued() < 3 {
+            tokio::task::yield_now().await;
+        }
+        release.send(()).unwrap();
+        assert_eq!(next_started(&started).await, vec![2, 3, 4]);
+        release.send(()).unwrap();
+        assert_eq!(first.await.unwrap().unwrap().batch_size, 1);
+        for (x, task) in (2..=4u32).zip(queued) {
+            let answer = task.await.unwrap().unwrap();
+            assert_eq!((answer.output, answer.batch_size), (x * 10, 3));
+        }
     }
 
     #[tokio::test]

@@ -33,6 +33,15 @@ enum Command {
 }
 
 fn main() -> anyhow::Result<()> {
+    // candle's elementwise ops hand chunks to a pool of spinning threads sized
+    // by CANDLE_NUM_THREADS (default: all cores). On a small machine the spin
+    // competes with the rayon workers doing the real work (19% of samples in
+    // a profile; the model ran about 35% faster without it), so the default
+    // here is 1 (elementwise work on the calling thread); set it to override.
+    if std::env::var_os("CANDLE_NUM_THREADS").is_none() {
+        // SAFETY: first statement of main, before any other thread exists.
+        unsafe { std::env::set_var("CANDLE_NUM_THREADS", "1") };
+    }
     match Cli::parse().command {
         Command::Serve(args) => cli::serve::run(*args),
         Command::Plan(args) => cli::plan::run(args),

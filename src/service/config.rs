@@ -352,7 +352,7 @@ mod tests {
     fn files_override_defaults_and_reject_unknown_keys() {
         let config: Config =
             toml::from_str("[batch]\nmax_batch = 4\n[model]\ninit_seed = 3\n").unwrap();
-        assert_eq!((config.batch.max_batch, config.batch.max_delay_ms), (4, 5));
+        assert_eq!((config.batch.max_batch, config.batch.max_delay_ms), (4, 0));
         assert!(toml::from_str::<Config>("[batch]\nmax_bacth = 4\n").is_err());
         let mut bad = dev();
         bad.http.addr = "localhost".into();
