@@ -57,6 +57,10 @@ pub struct Cell {
     /// Per answer, latency minus model time (ms): transport, decoding,
     /// queueing, pre- and post-processing.
     pub overhead_ms: Summary,
+    /// Per answer, latency minus the planner's compute (preprocess, model,
+    /// postprocess; ms): what the transport path costs — the wire, the
+    /// codecs, decoding and the batch queue.
+    pub transport_ms: Summary,
     /// Per answer, latency minus every stage the server timed (ms): the wire
     /// and the codecs outside the server's clocks.
     pub outside_server_ms: Summary,
@@ -75,6 +79,7 @@ struct Tally {
     latencies: Vec<f64>,
     model: Vec<f64>,
     overhead: Vec<f64>,
+    transport: Vec<f64>,
     outside: Vec<f64>,
     stages: BTreeMap<String, Vec<f64>>,
     errors: usize,
@@ -93,6 +98,15 @@ pub fn model_time(timings_ms: &[(String, f64)], model_stages: &[String]) -> f64 
             true => stage.starts_with(MODEL_PREFIX),
             false => model_stages.contains(stage),
         })
+        .map(|(_, ms)| ms)
+        .sum()
+}
+
+/// The planner's own stages around the model (ms): preprocess + postprocess.
+pub fn planner_extra_time(timings_ms: &[(String, f64)]) -> f64 {
+    timings_ms
+        .iter()
+        .filter(|(stage, _)| stage == "preprocess" || stage == "postprocess")
         .map(|(_, ms)| ms)
         .sum()
 }
@@ -154,6 +168,8 @@ where
                         t.latencies.push(ms);
                         t.model.push(model);
                         t.overhead.push(ms - model);
+                        t.transport
+                            .push(ms - model - planner_extra_time(&reply.timings_ms));
                         t.outside.push(ms - server);
                         for (stage, v) in reply.timings_ms {
                             t.stages.entry(stage).or_default().push(v);
@@ -192,6 +208,7 @@ where
             .collect(),
         model_ms: Summary::of(&t.model),
         overhead_ms: Summary::of(&t.overhead),
+        transport_ms: Summary::of(&t.transport),
         outside_server_ms: Summary::of(&t.outside),
         cpu_ms_per_request: cpu
             .filter(|_| completed > 0)
@@ -262,6 +279,14 @@ mod tests {
         let plain = t(&[("backbone", 10.0), ("decode", 2.0), ("queue", 4.0)]);
         assert_eq!(model_time(&plain, &stages), 12.0);
         assert_eq!(model_time(&[], &stages), 0.0);
+        let served = t(&[
+            ("decode", 1.0),
+            ("queue", 4.0),
+            ("preprocess", 2.0),
+            ("model.backbone", 10.0),
+            ("postprocess", 3.0),
+        ]);
+        assert_eq!(planner_extra_time(&served), 5.0);
     }
 
     #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

@@ -186,11 +186,13 @@ pub struct Soak {
 ///   `throughput_rps_no_batching` the same with max_batch 1.
 /// - `transport_overhead_ms` {transport: median latency − model time} at
 ///   `--sweep-points`, concurrency 1.
+/// - `transport_only_ms` {transport: median latency − (preprocess + model +
+///   postprocess)}, same cells: the wire, codecs, decoding and queueing.
 /// - `cpu_ms_per_request`: headline cell, process CPU per answer.
 /// - `rss_mb`: largest RSS sampled while serving; `rss_mb_c16` at concurrency 16.
 /// - `runs`: every cell (transport, points, max_batch, load, concurrency,
 ///   completed, errors, wall_s, throughput_rps, latency_ms {count, mean, p50,
-///   p90, p99, max}, stage_ms, model_ms, overhead_ms, outside_server_ms,
+///   p90, p99, max}, stage_ms, model_ms, overhead_ms, transport_ms, outside_server_ms,
 ///   cpu_ms_per_request, rss_mb_max).
 /// - `soak`: samples and trend (with `--soak`).
 /// - `model`: the model alone per size and batch (`model_ms` per cloud,
@@ -217,6 +219,7 @@ pub struct Report {
     pub throughput_rps: BTreeMap<usize, f64>,
     pub throughput_rps_no_batching: BTreeMap<usize, f64>,
     pub transport_overhead_ms: BTreeMap<Transport, f64>,
+    pub transport_only_ms: BTreeMap<Transport, f64>,
     pub cpu_ms_per_request: Option<f64>,
     pub rss_mb: Option<f64>,
     pub rss_mb_c16: Option<f64>,
@@ -359,7 +362,7 @@ impl Bench<'_> {
         self.table.say(&format!(
             "{transport:<5} {points:>6} pts  c={concurrency:<2} max_batch {batching:<3} {:>4} ok {:>2} err  \
              p50 {:>7.1} p90 {:>7.1} p99 {:>7.1} ms  {:>6.2} req/s  model {:>6.1} ms  e2e-model {:>5.1} ms  \
-             outside server {:>5.2} ms  cpu {:>6.1} ms/req  rss {:>5.0} MiB  [{}]",
+             transport {:>5.2} ms  outside server {:>5.2} ms  cpu {:>6.1} ms/req  rss {:>5.0} MiB  [{}]",
             cell.completed,
             cell.errors,
             cell.latency_ms.p50,
@@ -368,6 +371,7 @@ impl Bench<'_> {
             cell.throughput_rps,
             cell.model_ms.p50,
             cell.overhead_ms.p50,
+            cell.transport_ms.p50,
             cell.outside_server_ms.p50,
             cell.cpu_ms_per_request.unwrap_or(f64::NAN),
             cell.rss_mb_max.unwrap_or(f64::NAN),
@@ -764,6 +768,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         .filter(|r| r.points == args.sweep_points && r.cell.concurrency == 1)
         .map(|r| (r.transport, r.cell.overhead_ms.p50))
         .collect();
+    let transport_only_ms = runs
+        .iter()
+        .filter(batched)
+        .filter(|r| r.points == args.sweep_points && r.cell.concurrency == 1)
+        .map(|r| (r.transport, r.cell.transport_ms.p50))
+        .collect();
     let max_rss = |filter: &dyn Fn(&RunCell) -> bool| {
         runs.iter()
             .filter(|r| filter(r))
@@ -798,6 +808,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         throughput_rps: throughput(true),
         throughput_rps_no_batching: throughput(false),
         transport_overhead_ms,
+        transport_only_ms,
         cpu_ms_per_request: h_cell.and_then(|c| c.cpu_ms_per_request),
         rss_mb,
         rss_mb_c16,
