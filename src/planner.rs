@@ -8,6 +8,8 @@
 //! calls it in-process.
 
 use std::sync::Arc;
+
+use rayon::prelude::*;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::Instant;
 
@@ -191,7 +193,7 @@ impl Planner {
         &self.info
     }
 
-    /// Model forward passes run so far (one per batch and distinct seed).
+    /// Model forward passes run so far (one per planned cloud).
     pub fn forward_passes(&self) -> u64 {
         self.forwards.load(Ordering::Relaxed)
     }
@@ -202,61 +204,35 @@ impl Planner {
             .expect("one result per input")
     }
 
-    /// Plans every input; requests sharing a seed share one forward pass.
+    /// Plans every input, the batch's clouds in parallel over the cores, each
+    /// through its own forward. (A joint forward over B clouds gives the same
+    /// answers but costs more per cloud on a CPU: `occugrasp bench
+    /// --model-only --max-batch 4` measured 611 ms per cloud at batch 4
+    /// against 389 ms alone, as the batch's features outgrow the caches.)
     pub fn plan_batch(&self, inputs: &[PlanInput]) -> Vec<Result<PlanOutput, PlanError>> {
-        let mut results: Vec<Option<Result<PlanOutput, PlanError>>> = vec![None; inputs.len()];
-        let mut prepared = Vec::with_capacity(inputs.len());
-        for (i, input) in inputs.iter().enumerate() {
-            let started = Instant::now();
-            match self.preprocess(input) {
-                Ok(cloud) => prepared.push((i, cloud, ms_since(started))),
-                Err(error) => results[i] = Some(Err(error)),
-            }
-        }
-        let mut seeds: Vec<u64> = prepared
-            .iter()
-            .map(|(i, ..)| inputs[*i].options.seed)
-            .collect();
-        seeds.sort_unstable();
-        seeds.dedup();
-        for seed in seeds {
-            let group: Vec<&(usize, workspace::Preprocessed, f64)> = prepared
-                .iter()
-                .filter(|(i, ..)| inputs[*i].options.seed == seed)
-                .collect();
-            let clouds: Vec<&[Point3]> = group
-                .iter()
-                .map(|(_, cloud, _)| cloud.points.as_slice())
-                .collect();
-            self.forwards.fetch_add(1, Ordering::Relaxed);
-            match self.model.infer(&clouds, seed) {
-                Ok(inferences) if inferences.len() == group.len() => {
-                    for ((i, cloud, preprocess_ms), inference) in group.into_iter().zip(inferences)
-                    {
-                        let output =
-                            self.postprocess(&inputs[*i], cloud, inference, *preprocess_ms);
-                        results[*i] = Some(Ok(output));
-                    }
-                }
-                Ok(inferences) => {
-                    let message =
-                        format!("{} inferences for {} clouds", inferences.len(), group.len());
-                    group.iter().for_each(|(i, ..)| {
-                        results[*i] = Some(Err(PlanError::Model(message.clone())))
-                    });
-                }
-                Err(error) => {
-                    let message = format!("{error:#}");
-                    group.iter().for_each(|(i, ..)| {
-                        results[*i] = Some(Err(PlanError::Model(message.clone())))
-                    });
-                }
-            }
-        }
-        results
-            .into_iter()
-            .map(|r| r.expect("every input answered"))
+        inputs
+            .par_iter()
+            .map(|input| self.plan_one(input))
             .collect()
+    }
+
+    fn plan_one(&self, input: &PlanInput) -> Result<PlanOutput, PlanError> {
+        let started = Instant::now();
+        let cloud = self.preprocess(input)?;
+        let preprocess_ms = ms_since(started);
+        self.forwards.fetch_add(1, Ordering::Relaxed);
+        let mut inferences = self
+            .model
+            .infer(&[cloud.points.as_slice()], input.options.seed)
+            .map_err(|error| PlanError::Model(format!("{error:#}")))?;
+        match (inferences.pop(), inferences.is_empty()) {
+            (Some(inference), true) => {
+                Ok(self.postprocess(input, &cloud, inference, preprocess_ms))
+            }
+            _ => Err(PlanError::Model(
+                "the model did not return one inference for one cloud".to_owned(),
+            )),
+        }
     }
 
     fn preprocess(&self, input: &PlanInput) -> Result<workspace::Preprocessed, PlanError> {

@@ -1,5 +1,5 @@
 //! Dynamic batching over real sockets: N concurrent distinct requests run in
-//! fewer than N model passes, and each caller gets its own answer.
+//! fewer than N batches, and each caller gets its own answer.
 
 use occugrasp::planner::{PlanInput, Planner};
 use occugrasp::service::decode::decode_options;
@@ -16,7 +16,7 @@ fn slow_ok(seed: u64) -> occugrasp::service::proto::PlanOptions {
 }
 
 #[tokio::test(flavor = "multi_thread")]
-async fn concurrent_requests_share_model_passes_and_get_their_own_answers() {
+async fn concurrent_requests_share_batches_and_get_their_own_answers() {
     const N: u64 = 4;
     let gate = Gate::closed();
     let server = TestServer::start(Options {
@@ -28,6 +28,7 @@ async fn concurrent_requests_share_model_passes_and_get_their_own_answers() {
     .await
     .ready()
     .await;
+    let batches_before = server.metric("occugrasp_batches_total").await;
     let forwards_before = server.metric("occugrasp_model_forwards_total").await;
     // Hold the worker on a first request so the others queue up together.
     let mut first_client = server.grpc_client().await;
@@ -75,17 +76,15 @@ async fn concurrent_requests_share_model_passes_and_get_their_own_answers() {
             "request {variant} got the answer for its own cloud"
         );
     }
+    let batches = server.metric("occugrasp_batches_total").await - batches_before;
     let forwards = server.metric("occugrasp_model_forwards_total").await - forwards_before;
     eprintln!(
-        "batching: {} requests ({N} queued together) ran in {forwards} model passes",
+        "batching: {} requests ({N} queued together) ran in {batches} batches, {forwards} forwards",
         N + 1
     );
-    assert!(
-        forwards < (N + 1) as f64,
-        "{N} + 1 requests took {forwards} model passes"
+    assert_eq!(
+        batches, 2.0,
+        "the first request alone, then the {N} queued ones"
     );
-    assert!(
-        forwards <= 2.0,
-        "the queued requests ran as one batch: {forwards} passes"
-    );
+    assert_eq!(forwards, (N + 1) as f64, "one forward per cloud");
 }
