@@ -55,7 +55,8 @@ fn taps<T: Real>(u: T, v: T, h: usize, w: usize) -> Taps<T> {
         } else {
             (p, T::from_f64(n as f64) * half)
         };
-        let i0 = (p.to_f64().floor() as usize).min(n - 1);
+        // p ≥ 0 here, so truncation is the floor (and needs no libm call).
+        let i0 = (p.to_f64() as usize).min(n - 1);
         let i1 = (i0 + 1).min(n - 1);
         (i0, i1, p - T::from_f64(i0 as f64), jac)
     };
@@ -73,6 +74,31 @@ fn taps<T: Real>(u: T, v: T, h: usize, w: usize) -> Taps<T> {
     }
 }
 
+impl<T: Real> Taps<T> {
+    /// Element offsets of the four neighbours `(00, 01, 10, 11)` (row y, col
+    /// x) in plane `p`, and their weights.
+    fn corners(&self, p: usize, d: &Dims) -> ([usize; 4], [T; 4]) {
+        let one = T::from_f64(1.0);
+        let base = p * d.h * d.w;
+        let at = |y: usize, x: usize| (base + y * d.w + x) * d.c;
+        let (wx, wy) = (self.wx, self.wy);
+        (
+            [
+                at(self.y0, self.x0),
+                at(self.y0, self.x1),
+                at(self.y1, self.x0),
+                at(self.y1, self.x1),
+            ],
+            [
+                (one - wx) * (one - wy),
+                wx * (one - wy),
+                (one - wx) * wy,
+                wx * wy,
+            ],
+        )
+    }
+}
+
 struct Dims {
     p: usize,
     h: usize,
@@ -82,28 +108,28 @@ struct Dims {
     group: usize,
 }
 
+/// Output rows per parallel task.
+const ROWS_PER_TASK: usize = 512;
+
 fn forward<T: Real>(planes: &[T], uv: &[T], plane_of: &[u32], d: &Dims) -> Vec<T> {
-    let one = T::from_f64(1.0);
-    let mut out = vec![T::from_f64(0.0); plane_of.len() / d.group * d.c];
-    out.par_chunks_mut(d.c)
+    let c = d.c;
+    let mut out = vec![T::from_f64(0.0); plane_of.len() / d.group * c];
+    out.par_chunks_mut(ROWS_PER_TASK * c)
         .enumerate()
-        .for_each(|(row_out, dst)| {
-            for qs in row_out * d.group..(row_out + 1) * d.group {
-                let t = taps(uv[2 * qs], uv[2 * qs + 1], d.h, d.w);
-                let base = plane_of[qs] as usize * d.h * d.w;
-                let row = |y: usize, x: usize| {
-                    &planes[(base + y * d.w + x) * d.c..(base + y * d.w + x + 1) * d.c]
-                };
-                let (r00, r01, r10, r11) = (
-                    row(t.y0, t.x0),
-                    row(t.y0, t.x1),
-                    row(t.y1, t.x0),
-                    row(t.y1, t.x1),
-                );
-                let (w00, w01) = ((one - t.wx) * (one - t.wy), t.wx * (one - t.wy));
-                let (w10, w11) = ((one - t.wx) * t.wy, t.wx * t.wy);
-                for ch in 0..d.c {
-                    dst[ch] += w00 * r00[ch] + w01 * r01[ch] + w10 * r10[ch] + w11 * r11[ch];
+        .for_each(|(task, block)| {
+            for (r, dst) in block.chunks_exact_mut(c).enumerate() {
+                let row_out = task * ROWS_PER_TASK + r;
+                for qs in row_out * d.group..(row_out + 1) * d.group {
+                    let t = taps(uv[2 * qs], uv[2 * qs + 1], d.h, d.w);
+                    let ([i00, i01, i10, i11], [w00, w01, w10, w11]) =
+                        t.corners(plane_of[qs] as usize, d);
+                    let (r00, r01) = (&planes[i00..i00 + c], &planes[i01..i01 + c]);
+                    let (r10, r11) = (&planes[i10..i10 + c], &planes[i11..i11 + c]);
+                    for ((((o, &a), &b), &e), &f) in
+                        dst.iter_mut().zip(r00).zip(r01).zip(r10).zip(r11)
+                    {
+                        *o += w00 * a + w01 * b + w10 * e + w11 * f;
+                    }
                 }
             }
         });
@@ -119,38 +145,34 @@ fn backward<T: Real>(
 ) -> (Vec<T>, Vec<T>) {
     let one = T::from_f64(1.0);
     let zero = T::from_f64(0.0);
-    let mut dplanes = vec![zero; d.p * d.h * d.w * d.c];
+    let c = d.c;
+    // Coordinate gradients are per sample: parallel. Plane gradients are a
+    // scatter: one serial pass in sample order (deterministic).
     let mut duv = vec![zero; uv.len()];
+    duv.par_chunks_mut(2).enumerate().for_each(|(qs, out)| {
+        let t = taps(uv[2 * qs], uv[2 * qs + 1], d.h, d.w);
+        let ([i00, i01, i10, i11], _) = t.corners(plane_of[qs] as usize, d);
+        let g = &grad[qs / d.group * c..(qs / d.group + 1) * c];
+        let (f00, f01) = (&planes[i00..i00 + c], &planes[i01..i01 + c]);
+        let (f10, f11) = (&planes[i10..i10 + c], &planes[i11..i11 + c]);
+        let (mut gu, mut gv) = (zero, zero);
+        for ((((&g, &a), &b), &e), &f) in g.iter().zip(f00).zip(f01).zip(f10).zip(f11) {
+            gu += g * ((one - t.wy) * (b - a) + t.wy * (f - e));
+            gv += g * ((one - t.wx) * (e - a) + t.wx * (f - b));
+        }
+        out[0] = gu * t.dx_du;
+        out[1] = gv * t.dy_dv;
+    });
+    let mut dplanes = vec![zero; d.p * d.h * d.w * c];
     for qs in 0..plane_of.len() {
         let t = taps(uv[2 * qs], uv[2 * qs + 1], d.h, d.w);
-        let base = plane_of[qs] as usize * d.h * d.w;
-        let g = &grad[qs / d.group * d.c..(qs / d.group + 1) * d.c];
-        let idx = |y: usize, x: usize| (base + y * d.w + x) * d.c;
-        let (i00, i01, i10, i11) = (
-            idx(t.y0, t.x0),
-            idx(t.y0, t.x1),
-            idx(t.y1, t.x0),
-            idx(t.y1, t.x1),
-        );
-        let (w00, w01) = ((one - t.wx) * (one - t.wy), t.wx * (one - t.wy));
-        let (w10, w11) = ((one - t.wx) * t.wy, t.wx * t.wy);
-        let (mut gu, mut gv) = (zero, zero);
-        for ch in 0..d.c {
-            let (f00, f01, f10, f11) = (
-                planes[i00 + ch],
-                planes[i01 + ch],
-                planes[i10 + ch],
-                planes[i11 + ch],
-            );
-            gu += g[ch] * ((one - t.wy) * (f01 - f00) + t.wy * (f11 - f10));
-            gv += g[ch] * ((one - t.wx) * (f10 - f00) + t.wx * (f11 - f01));
-            dplanes[i00 + ch] += w00 * g[ch];
-            dplanes[i01 + ch] += w01 * g[ch];
-            dplanes[i10 + ch] += w10 * g[ch];
-            dplanes[i11 + ch] += w11 * g[ch];
+        let (idx, wts) = t.corners(plane_of[qs] as usize, d);
+        let g = &grad[qs / d.group * c..(qs / d.group + 1) * c];
+        for (i, w) in idx.into_iter().zip(wts) {
+            for (o, &g) in dplanes[i..i + c].iter_mut().zip(g) {
+                *o += w * g;
+            }
         }
-        duv[2 * qs] = gu * t.dx_du;
-        duv[2 * qs + 1] = gv * t.dy_dv;
     }
     (dplanes, duv)
 }

@@ -12,7 +12,8 @@ use crate::geometry::{Matrix3, Point3, Vector3};
 
 use rayon::prelude::*;
 
-use crate::geometry::voxel::{VoxelMap, voxel_centre, voxel_key};
+use super::sparse::{SiteMap, pack_key};
+use crate::geometry::voxel::{voxel_centre, voxel_key};
 
 /// The cylinder's radius and axial range (m).
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -71,8 +72,8 @@ pub struct QueryVoxels {
     pub keys: Vec<[i32; 3]>,
     /// Cell centres, same order.
     pub centres: Vec<Point3>,
-    /// Key to row.
-    pub index: VoxelMap<u32>,
+    /// Packed key (`sparse::pack_key`, batch 0) to row.
+    pub index: SiteMap,
 }
 
 impl QueryVoxels {
@@ -108,9 +109,9 @@ impl QueryVoxels {
 
     fn from_keys(keys: Vec<[i32; 3]>, v: f32) -> Self {
         let centres = keys.iter().map(|&k| voxel_centre(k, v)).collect();
-        let mut index = VoxelMap::with_capacity_and_hasher(keys.len(), Default::default());
-        for (row, k) in keys.iter().enumerate() {
-            index.insert(*k, row as u32);
+        let mut index = SiteMap::with_capacity_and_hasher(keys.len(), Default::default());
+        for (row, &k) in keys.iter().enumerate() {
+            index.insert(pack_key(0, k), row as u32);
         }
         Self {
             voxel_size: v,
@@ -135,7 +136,7 @@ impl QueryVoxels {
     pub fn in_cylinder(&self, centre: &Point3, rot: &Matrix3, cyl: &Cylinder, out: &mut Vec<u32>) {
         out.clear();
         cyl.for_each_cell(centre, rot, self.voxel_size, |k| {
-            if let Some(&row) = self.index.get(&k) {
+            if let Some(&row) = self.index.get(&pack_key(0, k)) {
                 out.push(row);
             }
         });
