@@ -1,7 +1,8 @@
 //! Criterion benchmarks of the hot kernels (`cargo bench --bench kernels`),
 //! on small seeded inputs sized like one 20,000-point request of the `cpu`
 //! preset: sparse convolution (forward, forward + backward), scatter-max,
-//! bilinear sampling, the 2D plane convolution (the fused op and candle's), set abstraction, FPS, NMS,
+//! bilinear sampling, the 2D plane convolution (the fused op and candle's),
+//! the occupancy decoder's fused dense and gathered add, set abstraction, FPS, NMS,
 //! voxel hashing, the collision check, and input decoding. Measurement times
 //! are short so the whole run stays bounded on a shared 2-core machine; read
 //! each figure with the machine's load in mind (`uptime`).
@@ -30,6 +31,8 @@ use occugrasp::grasp::collision::{CollisionConfig, CollisionDetector, TablePlane
 use occugrasp::grasp::nms::{NmsConfig, grasp_nms};
 use occugrasp::grasp::views::{angle_bin, rotation_from_approach};
 use occugrasp::model::bilinear::bilinear;
+use occugrasp::model::gather_add::gather_add;
+use occugrasp::model::linear::linear;
 use occugrasp::model::params::Builder;
 use occugrasp::model::plane_conv::plane_conv;
 use occugrasp::model::scatter_max::{ScatterPairs, scatter_max};
@@ -177,6 +180,25 @@ fn plane_conv_bench(c: &mut Criterion) {
         });
     }
     group.finish();
+}
+
+fn query_row_benches(c: &mut Criterion) {
+    // The occupancy decoder's first layer on the cpu preset's ~34k query
+    // voxels: fused dense (f_G ⊕ f_PE, 48 → 32) and the gathered grasp-point
+    // add + ReLU (256-row table).
+    let rows = 33_936usize;
+    let x = random_tensor(&[rows, 48], 10);
+    let w = random_tensor(&[48, 32], 11);
+    let bias = random_tensor(&[32], 12);
+    c.bench_function("linear_33936x48_to_32", |b| {
+        b.iter(|| black_box(linear(&x, &w, &bias, false).unwrap()))
+    });
+    let pre = random_tensor(&[rows, 32], 13);
+    let table = random_tensor(&[256, 32], 14);
+    let idx: Arc<Vec<u32>> = Arc::new((0..rows as u32).map(|i| (i * 7) % 256).collect());
+    c.bench_function("gather_add_relu_33936x32", |b| {
+        b.iter(|| black_box(gather_add(&pre, &table, &idx, true).unwrap()))
+    });
 }
 
 fn set_abstraction_bench(c: &mut Criterion) {
@@ -346,6 +368,7 @@ criterion_group! {
     name = kernels;
     config = config();
     targets = sparse_conv_benches, scatter_max_bench, bilinear_bench, plane_conv_bench,
+        query_row_benches,
         set_abstraction_bench, fps_bench, nms_bench, voxel_hashing_bench, collision_check,
         decode_benches
 }

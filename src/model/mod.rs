@@ -5,9 +5,10 @@
 //!
 //! Layout, bottom up:
 //! - [`kernels`], [`sparse`], [`scatter_max`], [`bilinear`], [`linear`],
-//!   [`plane_conv`]: the custom candle ops (fused sparse convolution,
-//!   scatter-max, bilinear sampling, fused dense + bias + ReLU, channels-last
-//!   2D convolution + bias + ReLU), each with
+//!   [`plane_conv`], [`gather_add`]: the custom candle ops (fused sparse
+//!   convolution, scatter-max, bilinear sampling, fused dense + bias + ReLU,
+//!   channels-last 2D convolution + bias + ReLU, gathered-row add + ReLU),
+//!   each with
 //!   a hand-written backward and a reference test.
 //! - [`params`]: the named parameter store, dense / batch-norm / conv layers.
 //! - [`backbone`], [`triplane`], [`region`], [`shape`]: the network's parts.
@@ -20,6 +21,7 @@ pub mod backbone;
 pub mod bilinear;
 pub mod config;
 pub mod flops;
+pub mod gather_add;
 pub mod kernels;
 pub mod linear;
 pub mod net;

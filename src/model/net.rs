@@ -24,6 +24,7 @@
 //! scores and the grasp scores/widths, all differentiable.
 
 use std::collections::BTreeMap;
+use std::sync::Arc;
 use std::time::Instant;
 
 use anyhow::Context;
@@ -33,6 +34,8 @@ use rayon::prelude::*;
 
 use super::backbone::{Backbone, SparseGeometry};
 use super::config::{Config, Variant};
+use super::gather_add::gather_add;
+use super::linear::linear;
 use super::output::{Inference, Occupancy};
 use super::params::{Builder, Dense, Mlp, Mode};
 use super::region::{Cylinder, QueryVoxels};
@@ -572,7 +575,8 @@ impl GraspNet {
             seed_offset += gp.len() as u32;
         }
         timer.lap("nearest_grasp_point");
-        let nearest = Tensor::from_vec(nearest, total_q, &Device::Cpu)?;
+        let nearest = Arc::new(nearest);
+        let nearest_rows = Tensor::from_slice(&nearest, total_q, &Device::Cpu)?;
         let pos = Tensor::from_vec(pos, (total_q, 9), &Device::Cpu)?.to_dtype(self.dtype)?;
         let position = self
             .position
@@ -582,12 +586,14 @@ impl GraspNet {
         let parts = QueryFeatures {
             global: f_global,
             position,
-            nearest,
+            nearest: nearest_rows,
         };
         // The decoder's first layer on f = f_G ⊕ f_seed ⊕ f_PE, split by
         // blocks: the f_seed block is applied once per grasp point and
-        // gathered, so the C_Q-wide query feature is only ever built for the
-        // few rows the shape feature pools (same function, exactly).
+        // gathered (one fused add + ReLU), so the C_Q-wide query feature is
+        // only ever built for the few rows the shape feature pools; the f_G
+        // and f_PE blocks are one fused dense layer on f_G ⊕ f_PE (same
+        // function, up to float rounding).
         let decoder = self
             .occupancy
             .as_ref()
@@ -598,16 +604,13 @@ impl GraspNet {
             self.config.backbone.out_channels,
         );
         let w = |start: usize, len: usize| first.weight.narrow(0, start, len);
-        let from_seed = s1
-            .grasp_features
-            .matmul(&w(cg, cp)?)?
-            .index_select(&parts.nearest, 0)?;
-        let pre = ((parts.global.matmul(&w(0, cg)?)? + from_seed)?
-            + parts
-                .position
-                .matmul(&w(cg + cp, self.config.position_channels)?)?)?
-        .broadcast_add(&first.bias)?;
-        let logits = decoder.forward_from(&pre.relu()?, 1)?.squeeze(1)?;
+        let pe = self.config.position_channels;
+        let from_seed = s1.grasp_features.matmul(&w(cg, cp)?)?;
+        let w_query = Tensor::cat(&[&w(0, cg)?, &w(cg + cp, pe)?], 0)?;
+        let f_query = Tensor::cat(&[&parts.global, &parts.position], 1)?;
+        let pre = linear(&f_query, &w_query, &first.bias, false)?;
+        let hidden = gather_add(&pre, &from_seed, &nearest, true)?;
+        let logits = decoder.forward_from(&hidden, 1)?.squeeze(1)?;
         timer.lap("occupancy_decoder");
         Ok((parts, logits, planes))
     }

@@ -6,13 +6,15 @@
 //! notation puts the approach on z, the API on x). The local region of a cloud
 //! is the union of its grasp points' cylinders, voxelised at v: the query
 //! voxels are the cells (floor(p / v) grid) whose centres fall in some
-//! cylinder, in sorted key order.
+//! cylinder, in sorted key order. Keys go through `sparse::pack_key`, so cell
+//! coordinates must lie within ±2^17 cells (±1.3 km at 1 cm; the backbone
+//! rejects clouds beyond ±500 m).
 
 use crate::geometry::{Matrix3, Point3, Vector3};
 
 use rayon::prelude::*;
 
-use super::sparse::{SiteMap, pack_key};
+use super::sparse::{SiteMap, pack_key, unpack_key};
 use crate::geometry::voxel::{voxel_centre, voxel_key};
 
 /// The cylinder's radius and axial range (m).
@@ -84,18 +86,20 @@ impl QueryVoxels {
         cyl: &Cylinder,
         v: f32,
     ) -> Self {
-        let mut keys: Vec<[i32; 3]> = points
+        // Sorted as packed u64 (same order as the [i32; 3] keys, and several
+        // times cheaper to compare than a lexicographic triple).
+        let mut packed: Vec<u64> = points
             .par_iter()
             .zip(rotations.par_iter())
             .flat_map_iter(|(p, r)| {
                 let mut cells = Vec::new();
-                cyl.for_each_cell(p, r, v, |k| cells.push(k));
+                cyl.for_each_cell(p, r, v, |k| cells.push(pack_key(0, k)));
                 cells
             })
             .collect();
-        keys.par_sort_unstable();
-        keys.dedup();
-        Self::from_keys(keys, v)
+        packed.par_sort_unstable();
+        packed.dedup();
+        Self::from_keys(packed.iter().map(|&k| unpack_key(k).1).collect(), v)
     }
 
     /// Query voxels at the cells containing the given centres (training: a

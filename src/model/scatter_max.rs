@@ -63,10 +63,9 @@ fn forward<T: Real>(src: &[T], pairs: &ScatterPairs, c: usize) -> Vec<T> {
                 row.copy_from_slice(srow);
                 last = d;
             } else {
+                // Branch-free select: a conditional store does not vectorise.
                 for (a, &b) in row.iter_mut().zip(srow) {
-                    if b > *a {
-                        *a = b;
-                    }
+                    *a = if b > *a { b } else { *a };
                 }
             }
         }

@@ -72,6 +72,16 @@ pub fn pack_key(b: u32, c: [i32; 3]) -> u64 {
         | enc(c[2])
 }
 
+/// The inverse of [`pack_key`] for coordinates within ±2^17.
+pub fn unpack_key(key: u64) -> (u32, [i32; 3]) {
+    let mask = (1u64 << COORD_BITS) - 1;
+    let dec = |shift: u32| ((key >> shift) & mask) as i32 - COORD_LIMIT;
+    (
+        (key >> (3 * COORD_BITS)) as u32,
+        [dec(2 * COORD_BITS), dec(COORD_BITS), dec(0)],
+    )
+}
+
 /// One level of the sparse grid: sorted voxel coordinates and their index.
 #[derive(Debug, Clone)]
 pub struct VoxelLevel {
@@ -584,6 +594,22 @@ mod tests {
             }
         }
         Ok(())
+    }
+
+    #[test]
+    fn packed_keys_round_trip_and_keep_coordinate_order() {
+        let coords = [
+            [-3, 7, 0],
+            [-3, 7, 1],
+            [-3, 8, -5],
+            [2, -131_072, 131_071],
+            [2, 0, 0],
+        ];
+        for (b, c) in [(0u32, coords[0]), (5, coords[3]), (1, [0, 0, 0])] {
+            assert_eq!(unpack_key(pack_key(b, c)), (b, c));
+        }
+        let packed: Vec<u64> = coords.iter().map(|&c| pack_key(0, c)).collect();
+        assert!(packed.windows(2).all(|w| w[0] < w[1]), "{packed:?}");
     }
 
     #[test]

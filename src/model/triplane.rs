@@ -82,7 +82,8 @@ impl PlaneFrame {
 const PLANE_AXES: [(usize, usize); 3] = [(1, 2), (0, 2), (0, 1)];
 
 fn cell(c: f32, n: usize) -> usize {
-    (((c + 1.0) * 0.5 * n as f32).floor().max(0.0) as usize).min(n - 1)
+    // Clamped at 0 first, truncation is the floor (and needs no libm call).
+    (((c + 1.0) * 0.5 * n as f32).max(0.0) as usize).min(n - 1)
 }
 
 /// A 6-layer 2D ResNet plane encoder.

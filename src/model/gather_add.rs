@@ -1,0 +1,228 @@
+//! `y = relu?(x + t[idx])`: add a gathered row of a small table to every
+//! row, as one candle op.
+//!
+//! The occupancy decoder's first layer adds, to each query voxel's
+//! pre-activation, the projection of its nearest grasp point's embedding
+//! (computed once per grasp point, a few hundred rows). As candle ops that
+//! was an `index_select` copy, an add and a ReLU: three single-threaded full
+//! passes over the query rows. Here it is one.
+//!
+//! Backward, with `G' = G ⊙ [y > 0]` under ReLU: `dx = G'`, and `dt[s]` is
+//! the sum of the `G'` rows whose index is `s`, added in row order (serial,
+//! so the sums do not depend on the thread count).
+
+use std::sync::Arc;
+
+use candle_core::backend::BackendStorage;
+use candle_core::{CpuStorage, CustomOp2, Layout, Result, Shape, Tensor, WithDType};
+use rayon::prelude::*;
+
+use super::kernels::{Real, contiguous, same_dtype, to_vec, with_real};
+
+/// Rows per parallel task.
+const ROWS_PER_TASK: usize = 1024;
+
+/// The op: `x (n, C)`, `t (s, C)` → `(n, C)`, row `i` adding `t[idx[i]]`.
+#[derive(Clone)]
+pub struct GatherAdd {
+    pub idx: Arc<Vec<u32>>,
+    pub relu: bool,
+}
+
+fn forward<T: Real>(x: &[T], t: &[T], idx: &[u32], c: usize, relu: bool) -> Vec<T> {
+    let zero = T::from_f64(0.0);
+    let mut out = vec![zero; x.len()];
+    out.par_chunks_mut(ROWS_PER_TASK * c)
+        .zip(x.par_chunks(ROWS_PER_TASK * c))
+        .enumerate()
+        .for_each(|(task, (dst, src))| {
+            for (r, (d, s)) in dst.chunks_exact_mut(c).zip(src.chunks_exact(c)).enumerate() {
+                let row = idx[task * ROWS_PER_TASK + r] as usize;
+                let add = &t[row * c..(row + 1) * c];
+                // Separate loops per mode, so each one vectorises.
+                if relu {
+                    for ((o, &a), &b) in d.iter_mut().zip(s).zip(add) {
+                        let v = a + b;
+                        *o = if v > zero { v } else { zero };
+                    }
+                } else {
+                    for ((o, &a), &b) in d.iter_mut().zip(s).zip(add) {
+                        *o = a + b;
+                    }
+                }
+            }
+        });
+    out
+}
+
+impl GatherAdd {
+    fn check(&self, x: &Shape, t: &Shape) -> Result<(usize, usize, usize)> {
+        let (n, c) = x.dims2()?;
+        let (s, ct) = t.dims2()?;
+        if c != ct || n != self.idx.len() {
+            candle_core::bail!(
+                "gather-add: x {x:?}, table {t:?}, {} indices",
+                self.idx.len()
+            );
+        }
+        if let Some(&bad) = self.idx.iter().find(|&&i| i as usize >= s) {
+            candle_core::bail!("gather-add: index {bad} out of {s} table rows");
+        }
+        Ok((n, s, c))
+    }
+}
+
+impl CustomOp2 for GatherAdd {
+    fn name(&self) -> &'static str {
+        "gather-add"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let (n, _, c) = self.check(l1.shape(), l2.shape())?;
+        same_dtype(s1.dtype(), s2.dtype(), "gather-add")?;
+        with_real!(s1.dtype(), T, {
+            let out = forward(
+                contiguous::<T>(s1, l1)?,
+                contiguous::<T>(s2, l2)?,
+                &self.idx,
+                c,
+                self.relu,
+            );
+            Ok((T::to_cpu_storage_owned(out), Shape::from((n, c))))
+        })
+    }
+
+    fn bwd(
+        &self,
+        x: &Tensor,
+        t: &Tensor,
+        res: &Tensor,
+        grad: &Tensor,
+    ) -> Result<(Option<Tensor>, Option<Tensor>)> {
+        let (_, s, c) = self.check(x.shape(), t.shape())?;
+        with_real!(x.dtype(), T, {
+            let zero = T::from_f64(0.0);
+            let mut g = to_vec::<T>(grad)?;
+            if self.relu {
+                let y = to_vec::<T>(res)?;
+                g.iter_mut()
+                    .zip(&y)
+                    .for_each(|(g, &y)| *g = if y > zero { *g } else { zero });
+            }
+            let mut dt = vec![zero; s * c];
+            for (row, &i) in g.chunks_exact(c).zip(self.idx.iter()) {
+                let i = i as usize;
+                for (a, &v) in dt[i * c..(i + 1) * c].iter_mut().zip(row) {
+                    *a += v;
+                }
+            }
+            Ok((
+                Some(Tensor::from_vec(g, x.shape(), x.device())?),
+                Some(Tensor::from_vec(dt, t.shape(), t.device())?),
+            ))
+        })
+    }
+}
+
+/// `relu?(x + t[idx])` for `x (n, C)`, `t (s, C)`, `idx` of length n.
+pub fn gather_add(x: &Tensor, t: &Tensor, idx: &Arc<Vec<u32>>, relu: bool) -> Result<Tensor> {
+    let op = GatherAdd {
+        idx: idx.clone(),
+        relu,
+    };
+    x.contiguous()?.apply_op2(&t.contiguous()?, op)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use candle_core::{Device, Var};
+    use rand::{Rng, SeedableRng};
+
+    fn random_var(rng: &mut impl Rng, shape: &[usize]) -> Result<Var> {
+        let v: Vec<f64> = (0..shape.iter().product())
+            .map(|_| rng.random_range(-1.0..1.0))
+            .collect();
+        Var::from_tensor(&Tensor::from_vec(v, shape, &Device::Cpu)?)
+    }
+
+    #[test]
+    fn gather_add_matches_composed_ops_values_and_gradients() -> Result<()> {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(51);
+        // More rows than one task, repeated and unused table rows.
+        let (n, s, c) = (ROWS_PER_TASK + 77, 9, 5);
+        let x = random_var(&mut rng, &[n, c])?;
+        let t = random_var(&mut rng, &[s, c])?;
+        let idx: Arc<Vec<u32>> =
+            Arc::new((0..n).map(|_| rng.random_range(0..s as u32 - 1)).collect());
+        let g = Tensor::randn(0f64, 1.0, (n, c), &Device::Cpu)?;
+        let idx_t = Tensor::from_slice(&idx, n, &Device::Cpu)?;
+        for relu in [false, true] {
+            let ours = gather_add(x.as_tensor(), t.as_tensor(), &idx, relu)?;
+            let mut theirs = (x.as_tensor() + t.as_tensor().index_select(&idx_t, 0)?)?;
+            if relu {
+                theirs = theirs.relu()?;
+            }
+            let diff = (&ours - &theirs)?.abs()?.max_all()?.to_scalar::<f64>()?;
+            assert!(diff < 1e-12, "values {diff}");
+            let go = (ours * &g)?.sum_all()?.backward()?;
+            let gt = (theirs * &g)?.sum_all()?.backward()?;
+            for v in [&x, &t] {
+                let d = (go.get(v).unwrap() - gt.get(v).unwrap())?
+                    .abs()?
+                    .max_all()?
+                    .to_scalar::<f64>()?;
+                assert!(d < 1e-10, "gradient {d}");
+            }
+        }
+        Ok(())
+    }
+
+    #[test]
+    fn gather_add_gradient_matches_finite_differences() -> Result<()> {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(52);
+        let (n, s, c) = (7, 3, 2);
+        let x = random_var(&mut rng, &[n, c])?;
+        let t = random_var(&mut rng, &[s, c])?;
+        let idx: Arc<Vec<u32>> = Arc::new(vec![0, 2, 2, 1, 0, 2, 1]);
+        let g = Tensor::randn(0f64, 1.0, (n, c), &Device::Cpu)?;
+        let loss = |x: &Tensor, t: &Tensor| -> Result<f64> {
+            (gather_add(x, t, &idx, true)? * &g)?
+                .sum_all()?
+                .to_scalar::<f64>()
+        };
+        let grads = (gather_add(x.as_tensor(), t.as_tensor(), &idx, true)? * &g)?
+            .sum_all()?
+            .backward()?;
+        let eps = 1e-6;
+        for (which, var) in [&x, &t].into_iter().enumerate() {
+            let analytic = to_vec::<f64>(grads.get(var).unwrap())?;
+            let base = to_vec::<f64>(var.as_tensor())?;
+            for i in 0..base.len() {
+                let at = |d: f64| -> Result<f64> {
+                    let mut v = base.clone();
+                    v[i] += d;
+                    let moved = Tensor::from_vec(v, var.shape(), &Device::Cpu)?;
+                    if which == 0 {
+                        loss(&moved, t.as_tensor())
+                    } else {
+                        loss(x.as_tensor(), &moved)
+                    }
+                };
+                let fd = (at(eps)? - at(-eps)?) / (2.0 * eps);
+                assert!(
+                    (fd - analytic[i]).abs() < 1e-6,
+                    "arg {which}[{i}] {fd} vs {}",
+                    analytic[i]
+                );
+            }
+        }
+        Ok(())
+    }
+}
