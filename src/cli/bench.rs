@@ -762,18 +762,15 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             .map(|r| (r.cell.concurrency, r.cell.throughput_rps))
             .collect()
     };
-    let transport_overhead_ms = runs
-        .iter()
-        .filter(batched)
-        .filter(|r| r.points == args.sweep_points && r.cell.concurrency == 1)
-        .map(|r| (r.transport, r.cell.overhead_ms.p50))
-        .collect();
-    let transport_only_ms = runs
-        .iter()
-        .filter(batched)
-        .filter(|r| r.points == args.sweep_points && r.cell.concurrency == 1)
-        .map(|r| (r.transport, r.cell.transport_ms.p50))
-        .collect();
+    let per_transport_at_c1 = |figure: fn(&load::Cell) -> f64| -> BTreeMap<Transport, f64> {
+        runs.iter()
+            .filter(batched)
+            .filter(|r| r.points == args.sweep_points && r.cell.concurrency == 1)
+            .map(|r| (r.transport, figure(&r.cell)))
+            .collect()
+    };
+    let transport_overhead_ms = per_transport_at_c1(|c| c.overhead_ms.p50);
+    let transport_only_ms = per_transport_at_c1(|c| c.transport_ms.p50);
     let max_rss = |filter: &dyn Fn(&RunCell) -> bool| {
         runs.iter()
             .filter(|r| filter(r))
