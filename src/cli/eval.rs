@@ -153,20 +153,21 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         println!("{out}");
     } else {
         println!(
-            "{:<8} {:>6} {:>7} {:>7} {:>7}  {:>6} {:>6}  {:>10}",
-            "split", "views", "AP", "AP0.8", "AP0.4", "IoU", "F1", "score s/view"
+            "{:<8} {:>6} {:>7} {:>7} {:>7}  {:>6} {:>6} {:>8}  {:>10}",
+            "split", "views", "AP", "AP0.8", "AP0.4", "IoU", "F1", "IoU(all)", "score s/view"
         );
         for r in &results {
-            let (iou, f1) = if r.occupancy_views > 0 {
+            let (iou, f1, all) = if r.occupancy_views > 0 {
                 (
                     format!("{:.3}", r.occupancy.iou()),
                     format!("{:.3}", r.occupancy.f1()),
+                    format!("{:.3}", r.occupancy.all_occupied_iou()),
                 )
             } else {
-                ("-".into(), "-".into())
+                ("-".into(), "-".into(), "-".into())
             };
             println!(
-                "{:<8} {:>6} {:>7.2} {:>7.2} {:>7.2}  {:>6} {:>6}  {:>10.3}",
+                "{:<8} {:>6} {:>7.2} {:>7.2} {:>7.2}  {:>6} {:>6} {:>8}  {:>10.3}",
                 r.split,
                 r.ap.views(),
                 r.ap.ap(),
@@ -174,6 +175,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 r.ap.ap_at(0.4),
                 iou,
                 f1,
+                all,
                 r.scoring_s / r.ap.views().max(1) as f64
             );
         }

@@ -49,6 +49,18 @@ impl OccupancyCounts {
         }
     }
 
+    /// The IoU of the trivial predictor that calls every query voxel
+    /// occupied: the occupied fraction of the regions. A model's IoU means
+    /// something only above this.
+    pub fn all_occupied_iou(&self) -> f64 {
+        let occupied = self.true_positive + self.false_negative;
+        if self.total() == 0 {
+            0.0
+        } else {
+            occupied as f64 / self.total() as f64
+        }
+    }
+
     /// 2TP / (2TP + FP + FN); 0 when nothing is occupied in either.
     pub fn f1(&self) -> f64 {
         let d = 2 * self.true_positive + self.false_positive + self.false_negative;
@@ -89,5 +101,7 @@ mod tests {
         );
         assert!((c.iou() - 2.0 / 5.0).abs() < 1e-12);
         assert!((c.f1() - 4.0 / 7.0).abs() < 1e-12);
+        // 4 of the 6 voxels are occupied.
+        assert!((c.all_occupied_iou() - 4.0 / 6.0).abs() < 1e-12);
     }
 }

@@ -43,6 +43,7 @@ impl SplitResult {
             v["iou"] = self.occupancy.iou().into();
             v["f1"] = self.occupancy.f1().into();
             v["occupancy_voxels"] = self.occupancy.total().into();
+            v["iou_all_occupied"] = self.occupancy.all_occupied_iou().into();
         }
         v
     }
