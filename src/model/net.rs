@@ -30,7 +30,6 @@ use std::time::Instant;
 use anyhow::Context;
 use candle_core::{D, DType, Device, Tensor, Var};
 use rand::{Rng, SeedableRng};
-use rayon::prelude::*;
 
 use super::backbone::{Backbone, SparseGeometry};
 use super::config::{Config, Variant};
@@ -38,13 +37,12 @@ use super::gather_add::gather_add;
 use super::linear::linear;
 use super::output::{Inference, Occupancy};
 use super::params::{Builder, Dense, Mlp, Mode};
-use super::region::{Cylinder, QueryVoxels};
+use super::region::{Cylinder, QueryVoxels, nearest_points};
 use super::scatter_max::group_max;
 use super::shape::{ShapeEncoder, ShapeSelection, crop_grasp_points, select_shape_points};
 use super::sparse::MAX_BATCH;
 use super::triplane::{EncodedPlanes, TriPlane};
 use crate::geometry::fps::farthest_point_sampling;
-use crate::geometry::neighbors::PointGrid;
 use crate::geometry::{Matrix3, Point3, Vector3};
 use crate::grasp::views::{fibonacci_view, rotation_from_approach};
 use crate::grasp::{GRASP_HEIGHT, Grasp, MAX_WIDTH};
@@ -556,12 +554,7 @@ impl GraspNet {
                 .config
                 .cylinder_radius
                 .hypot(self.config.cylinder_min.abs().max(self.config.cylinder_max));
-            let grid = PointGrid::new(gp.clone(), reach + q.voxel_size);
-            let near: Vec<u32> = q
-                .centres
-                .par_iter()
-                .map(|c| grid.nearest(c).map_or(0, |(j, _)| j))
-                .collect();
+            let near = nearest_points(gp, &q.centres, reach + q.voxel_size);
             for (c, &j) in q.centres.iter().zip(&near) {
                 let g = &gp[j as usize];
                 nearest.push(seed_offset + j);

@@ -14,7 +14,10 @@ use crate::geometry::{Matrix3, Point3, Vector3};
 
 use rayon::prelude::*;
 
-use super::sparse::{SiteMap, pack_key, unpack_key};
+use std::collections::HashMap;
+use std::hash::BuildHasherDefault;
+
+use super::sparse::{KeyHasher, SiteMap, pack_key, unpack_key};
 use crate::geometry::voxel::{voxel_centre, voxel_key};
 
 /// The cylinder's radius and axial range (m).
@@ -160,10 +163,122 @@ impl QueryVoxels {
     }
 }
 
+/// Index of the nearest of `points` to every query (ties: the lowest
+/// index), exact for any query. Built for queries that lie within `reach` of
+/// some point (query voxels are inside some grasp point's cylinder): points
+/// are bucketed in cells of edge > `reach`, so the nearest one lies in the
+/// 27 cells around the query's cell whenever the best candidate there is
+/// closer than one cell edge; otherwise (never for such queries) the query
+/// falls back to a full scan. Consecutive queries in one cell (query voxels
+/// come sorted) share one gathered candidate list.
+pub fn nearest_points(points: &[Point3], queries: &[Point3], reach: f32) -> Vec<u32> {
+    if points.is_empty() {
+        return vec![0; queries.len()];
+    }
+    let cell = reach.max(1e-4) * 1.001;
+    let key_of = |p: &Point3| {
+        let k =
+            [p.x, p.y, p.z].map(|v| ((v / cell).floor() as i64).clamp(-(1 << 16), 1 << 16) as i32);
+        (k, pack_key(0, k))
+    };
+    let mut bucketed: Vec<(u64, u32)> = points
+        .iter()
+        .enumerate()
+        .map(|(i, p)| (key_of(p).1, i as u32))
+        .collect();
+    bucketed.sort_unstable();
+    // Cell key -> its run in `bucketed`.
+    let mut cells: HashMap<u64, (u32, u32), BuildHasherDefault<KeyHasher>> = HashMap::default();
+    let mut start = 0;
+    while start < bucketed.len() {
+        let key = bucketed[start].0;
+        let end = start + bucketed[start..].partition_point(|&(k, _)| k == key);
+        cells.insert(key, (start as u32, end as u32));
+        start = end;
+    }
+    let cell_range = |key: u64| -> Option<&[(u64, u32)]> {
+        let &(s, e) = cells.get(&key)?;
+        Some(&bucketed[s as usize..e as usize])
+    };
+    let best_of = |q: &Point3, cand: &mut dyn Iterator<Item = u32>| -> (u32, f32) {
+        let mut best = (u32::MAX, f32::INFINITY);
+        for i in cand {
+            let d2 = (points[i as usize] - q).norm_squared();
+            if d2 < best.1 || (d2 == best.1 && i < best.0) {
+                best = (i, d2);
+            }
+        }
+        best
+    };
+    let mut out = vec![0u32; queries.len()];
+    out.par_chunks_mut(512)
+        .zip(queries.par_chunks(512))
+        .for_each(|(dst, qs)| {
+            let mut last_key = None;
+            let mut candidates: Vec<u32> = Vec::new();
+            for (o, q) in dst.iter_mut().zip(qs) {
+                let (k, key) = key_of(q);
+                if last_key != Some(key) {
+                    last_key = Some(key);
+                    candidates.clear();
+                    for dx in -1..=1 {
+                        for dy in -1..=1 {
+                            for dz in -1..=1 {
+                                let n = pack_key(0, [k[0] + dx, k[1] + dy, k[2] + dz]);
+                                if let Some(run) = cell_range(n) {
+                                    candidates.extend(run.iter().map(|&(_, i)| i));
+                                }
+                            }
+                        }
+                    }
+                }
+                let (mut i, d2) = best_of(q, &mut candidates.iter().copied());
+                if d2 >= cell * cell {
+                    i = best_of(q, &mut (0..points.len() as u32)).0;
+                }
+                *o = i;
+            }
+        });
+    out
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
     use crate::grasp::views::rotation_from_approach;
+
+    #[test]
+    fn nearest_points_match_brute_force() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(61);
+        let mut pt = || {
+            Point3::new(
+                rng.random_range(-0.3..0.3),
+                rng.random_range(-0.3..0.3),
+                rng.random_range(0.4..0.6),
+            )
+        };
+        let mut points: Vec<Point3> = (0..200).map(|_| pt()).collect();
+        // A duplicate point: ties go to the lower index.
+        points.push(points[17]);
+        let mut queries: Vec<Point3> = (0..3000).map(|_| pt()).collect();
+        queries.push(points[17]);
+        // Far queries exercise the full-scan fallback.
+        queries.push(Point3::new(3.0, -2.0, 1.0));
+        queries.sort_by(|a, b| a.x.total_cmp(&b.x));
+        let got = nearest_points(&points, &queries, 0.064);
+        for (q, &g) in queries.iter().zip(&got) {
+            let (mut bi, mut bd) = (0, f32::INFINITY);
+            for (i, p) in points.iter().enumerate() {
+                let d = (p - q).norm_squared();
+                if d < bd {
+                    (bi, bd) = (i, d);
+                }
+            }
+            assert_eq!(g as usize, bi, "query {q:?}");
+        }
+        assert!(nearest_points(&[], &queries, 0.1).iter().all(|&i| i == 0));
+    }
 
     #[test]
     fn cylinder_cells_are_exactly_the_centres_inside() {
