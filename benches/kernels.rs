@@ -134,7 +134,7 @@ fn bilinear_bench(c: &mut Criterion) {
             .collect(),
     );
     c.bench_function("bilinear_5376x9_on_32x32x16", |b| {
-        b.iter(|| black_box(bilinear(&planes, &uv, &plane_of, 1).unwrap()))
+        b.iter(|| black_box(bilinear(&planes, &uv, &plane_of, 1, false).unwrap()))
     });
 }
 

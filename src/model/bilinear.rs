@@ -27,6 +27,8 @@ pub struct Bilinear {
     pub plane_of: Arc<Vec<u32>>,
     /// Consecutive samples summed into one output row.
     pub group: usize,
+    /// ReLU on the summed rows (the gradient is masked by `out > 0`).
+    pub relu: bool,
 }
 
 /// The four taps of one sample: row/col indices, weights, and the pixel
@@ -111,9 +113,10 @@ struct Dims {
 /// Output rows per parallel task.
 const ROWS_PER_TASK: usize = 512;
 
-fn forward<T: Real>(planes: &[T], uv: &[T], plane_of: &[u32], d: &Dims) -> Vec<T> {
+fn forward<T: Real>(planes: &[T], uv: &[T], plane_of: &[u32], d: &Dims, relu: bool) -> Vec<T> {
     let c = d.c;
-    let mut out = vec![T::from_f64(0.0); plane_of.len() / d.group * c];
+    let zero = T::from_f64(0.0);
+    let mut out = vec![zero; plane_of.len() / d.group * c];
     out.par_chunks_mut(ROWS_PER_TASK * c)
         .enumerate()
         .for_each(|(task, block)| {
@@ -130,6 +133,10 @@ fn forward<T: Real>(planes: &[T], uv: &[T], plane_of: &[u32], d: &Dims) -> Vec<T
                     {
                         *o += w00 * a + w01 * b + w10 * e + w11 * f;
                     }
+                }
+                if relu {
+                    dst.iter_mut()
+                        .for_each(|v| *v = if *v > zero { *v } else { zero });
                 }
             }
         });
@@ -227,6 +234,7 @@ impl CustomOp2 for Bilinear {
                 contiguous::<T>(s2, l2)?,
                 &self.plane_of,
                 &d,
+                self.relu,
             );
             let q = self.plane_of.len() / d.s.max(1);
             let shape = Shape::from((q, d.s / d.group, d.c));
@@ -238,15 +246,23 @@ impl CustomOp2 for Bilinear {
         &self,
         planes: &Tensor,
         uv: &Tensor,
-        _res: &Tensor,
+        res: &Tensor,
         grad: &Tensor,
     ) -> Result<(Option<Tensor>, Option<Tensor>)> {
         let d = self.dims(planes.shape(), uv.shape())?;
         with_real!(planes.dtype(), T, {
+            let zero = T::from_f64(0.0);
+            let mut g = to_vec::<T>(grad)?;
+            if self.relu {
+                let y = to_vec::<T>(res)?;
+                g.iter_mut()
+                    .zip(&y)
+                    .for_each(|(g, &y)| *g = if y > zero { *g } else { zero });
+            }
             let (dp, duv) = backward(
                 &to_vec::<T>(planes)?,
                 &to_vec::<T>(uv)?,
-                &to_vec::<T>(grad)?,
+                &g,
                 &self.plane_of,
                 &d,
             );
@@ -258,17 +274,19 @@ impl CustomOp2 for Bilinear {
 }
 
 /// Samples `planes (P, H, W, C)` at `uv (Q, S, 2)`, sample (q, s) on plane
-/// `plane_of[q·S + s]`, summing every `group` consecutive samples; returns
-/// `(Q, S / group, C)`.
+/// `plane_of[q·S + s]`, summing every `group` consecutive samples, then ReLU
+/// when `relu`; returns `(Q, S / group, C)`.
 pub fn bilinear(
     planes: &Tensor,
     uv: &Tensor,
     plane_of: &Arc<Vec<u32>>,
     group: usize,
+    relu: bool,
 ) -> Result<Tensor> {
     let op = Bilinear {
         plane_of: plane_of.clone(),
         group,
+        relu,
     };
     planes.contiguous()?.apply_op2(&uv.contiguous()?, op)
 }
@@ -318,7 +336,7 @@ mod tests {
         let dev = Device::Cpu;
         let planes = Var::from_tensor(&Tensor::from_vec(pv.clone(), (p, h, w, c), &dev)?)?;
         let uv = Var::from_tensor(&Tensor::from_vec(uvv.clone(), (q, s, 2), &dev)?)?;
-        let out = bilinear(planes.as_tensor(), uv.as_tensor(), &plane_of, 1)?;
+        let out = bilinear(planes.as_tensor(), uv.as_tensor(), &plane_of, 1, false)?;
         let reference = |pv: &[f64], uvv: &[f64]| -> Vec<f64> {
             let mut r = Vec::new();
             for qs in 0..q * s {
@@ -375,11 +393,27 @@ mod tests {
         let planes = Tensor::randn(0f64, 1.0, (4, 6, 5, 3), &dev)?;
         let uv = Tensor::rand(-1f64, 1.0, (5, 6, 2), &dev)?;
         let plane_of: Arc<Vec<u32>> = Arc::new((0..30).map(|i| (i % 4) as u32).collect());
-        let single = bilinear(&planes, &uv, &plane_of, 1)?;
-        let grouped = bilinear(&planes, &uv, &plane_of, 3)?;
+        let single = bilinear(&planes, &uv, &plane_of, 1, false)?;
+        let grouped = bilinear(&planes, &uv, &plane_of, 3, false)?;
         let expect = single.reshape((5, 2, 3, 3))?.sum(2)?;
-        let diff = (grouped - expect)?.abs()?.max_all()?.to_scalar::<f64>()?;
+        let diff = (grouped - &expect)?.abs()?.max_all()?.to_scalar::<f64>()?;
         assert!(diff < 1e-12, "{diff}");
+        // With ReLU: values and both gradients equal the composed relu.
+        let (pv, uvv) = (Var::from_tensor(&planes)?, Var::from_tensor(&uv)?);
+        let fused = bilinear(pv.as_tensor(), uvv.as_tensor(), &plane_of, 3, true)?;
+        let composed = bilinear(pv.as_tensor(), uvv.as_tensor(), &plane_of, 3, false)?.relu()?;
+        let diff = (&fused - &composed)?.abs()?.max_all()?.to_scalar::<f64>()?;
+        assert!(diff < 1e-12, "relu values {diff}");
+        let g = Tensor::randn(0f64, 1.0, fused.shape(), &dev)?;
+        let gf = (fused * &g)?.sum_all()?.backward()?;
+        let gc = (composed * &g)?.sum_all()?.backward()?;
+        for v in [&pv, &uvv] {
+            let d = (gf.get(v).unwrap() - gc.get(v).unwrap())?
+                .abs()?
+                .max_all()?
+                .to_scalar::<f64>()?;
+            assert!(d < 1e-10, "relu gradient {d}");
+        }
         Ok(())
     }
 }

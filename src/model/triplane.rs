@@ -25,6 +25,7 @@ use candle_core::{DType, Device, Result, Tensor};
 use rayon::prelude::*;
 
 use super::bilinear::bilinear;
+use super::linear::linear;
 use super::params::{Builder, Conv2d, Mlp};
 use super::scatter_max::{ScatterPairs, scatter_max};
 use crate::geometry::{Matrix3, Point3, UnitQuaternion};
@@ -287,25 +288,34 @@ impl TriPlane {
         // Ẽ1's first layer is linear in the concatenated samples, and sampling
         // is linear in the planes, so W1·[f_0; f_1; f_2] = Σ_i BI(P_i·W1_i): project
         // each plane by its block of W1 (3·B·K·H·W rows instead of K·Q) and
-        // let the op sum a group's three samples. Same function, exactly.
+        // let the op sum a group's three samples. Same function up to float
+        // rounding.
         let first = &self.fuse_group.layers[0];
         let (n_planes, h, w, ct) = planes.planes.dims4()?;
         let per = n_planes / 3;
+        // The bias rides on plane 0's projection (each sample's bilinear
+        // weights sum to 1), and the op applies the ReLU.
+        let c1 = first.weight.dim(1)?;
+        let no_bias = first.bias.zeros_like()?;
         let mut projected = Vec::with_capacity(3);
         for i in 0..3 {
             let block = planes
                 .planes
                 .narrow(0, i * per, per)?
                 .reshape((per * h * w, ct))?;
-            projected.push(block.matmul(&first.weight.narrow(0, i * ct, ct)?)?);
+            let bias = if i == 0 { &first.bias } else { &no_bias };
+            projected.push(linear(
+                &block,
+                &first.weight.narrow(0, i * ct, ct)?,
+                bias,
+                false,
+            )?);
         }
-        let c1 = first.weight.dim(1)?;
         let projected = Tensor::cat(&projected, 0)?.reshape((n_planes, h, w, c1))?;
-        let summed = bilinear(&projected, &uv, &Arc::new(plane_of), 3)?;
-        let pre = summed
-            .reshape((total * k_n, c1))?
-            .broadcast_add(&first.bias)?;
-        let per_group = self.fuse_group.forward_from(&pre.relu()?, 1)?;
+        let hidden = bilinear(&projected, &uv, &Arc::new(plane_of), 3, true)?;
+        let per_group = self
+            .fuse_group
+            .forward_from(&hidden.reshape((total * k_n, c1))?, 1)?;
         let width = per_group.dim(1)?;
         self.fuse_global
             .forward(&per_group.reshape((total, k_n * width))?)
