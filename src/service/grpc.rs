@@ -173,7 +173,10 @@ pub async fn serve(
         .add_service(health_service)
         .add_service(reflection)
         .add_service(planner);
-    let incoming = TcpIncoming::from(listener);
+    // Nagle off: tonic applies its own tcp_nodelay default only to listeners
+    // it binds; on ours a small reply waited ~40 ms for the client's delayed
+    // ACK (gRPC c = 1 p50 was 100 ms against 67 ms over HTTP).
+    let incoming = TcpIncoming::from(listener).with_nodelay(Some(true));
     let task = tokio::spawn(async move {
         router
             .serve_with_incoming_shutdown(incoming, shutdown.cancelled_owned())
