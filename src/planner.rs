@@ -205,10 +205,11 @@ impl Planner {
     }
 
     /// Plans every input, the batch's clouds in parallel over the cores, each
-    /// through its own forward. (A joint forward over B clouds gives the same
-    /// answers but costs more per cloud on a CPU: `occugrasp bench
-    /// --model-only --max-batch 4` measured 611 ms per cloud at batch 4
-    /// against 389 ms alone, as the batch's features outgrow the caches.)
+    /// through its own forward. A joint forward over the batch gives the same
+    /// answers but spreads each op over both cores with little work per
+    /// thread: `occugrasp bench --points 20000 --concurrency 1,8` measured
+    /// the joint forward of 8 clouds at 73.7 ms per cloud, while separate
+    /// forwards served c = 8 at 20.4 req/s (49 ms per cloud).
     pub fn plan_batch(&self, inputs: &[PlanInput]) -> Vec<Result<PlanOutput, PlanError>> {
         inputs
             .par_iter()
