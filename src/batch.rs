@@ -273,10 +273,23 @@ async fn collect<I, O>(
         let batch_deadline = Instant::now() + config.max_delay;
         let mut jobs = Vec::with_capacity(config.max_batch);
         keep_if_live(first, &mut jobs, &stats);
+        // What is queued is taken without a timer: tokio's timers tick in
+        // milliseconds, so even an already-passed deadline cost every
+        // request ~1 ms of queueing. Only a positive max_delay waits.
         while jobs.len() < config.max_batch {
-            match tokio::time::timeout_at(batch_deadline, incoming.recv()).await {
-                Ok(Some(job)) => keep_if_live(job, &mut jobs, &stats),
-                Ok(None) | Err(_) => break,
+            let next = match incoming.try_recv() {
+                Ok(job) => Some(job),
+                Err(mpsc::error::TryRecvError::Empty) if Instant::now() < batch_deadline => {
+                    tokio::time::timeout_at(batch_deadline, incoming.recv())
+                        .await
+                        .ok()
+                        .flatten()
+                }
+                Err(_) => None,
+            };
+            match next {
+                Some(job) => keep_if_live(job, &mut jobs, &stats),
+                None => break,
             }
         }
         if jobs.is_empty() {

@@ -294,6 +294,7 @@ pub fn bilinear(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::model::testing::max_diff;
     use candle_core::{Device, Var};
     use rand::{Rng, SeedableRng};
 
@@ -402,16 +403,13 @@ mod tests {
         let (pv, uvv) = (Var::from_tensor(&planes)?, Var::from_tensor(&uv)?);
         let fused = bilinear(pv.as_tensor(), uvv.as_tensor(), &plane_of, 3, true)?;
         let composed = bilinear(pv.as_tensor(), uvv.as_tensor(), &plane_of, 3, false)?.relu()?;
-        let diff = (&fused - &composed)?.abs()?.max_all()?.to_scalar::<f64>()?;
+        let diff = max_diff(&fused, &composed)?;
         assert!(diff < 1e-12, "relu values {diff}");
         let g = Tensor::randn(0f64, 1.0, fused.shape(), &dev)?;
         let gf = (fused * &g)?.sum_all()?.backward()?;
         let gc = (composed * &g)?.sum_all()?.backward()?;
         for v in [&pv, &uvv] {
-            let d = (gf.get(v).unwrap() - gc.get(v).unwrap())?
-                .abs()?
-                .max_all()?
-                .to_scalar::<f64>()?;
+            let d = max_diff(gf.get(v).unwrap(), gc.get(v).unwrap())?;
             assert!(d < 1e-10, "relu gradient {d}");
         }
         Ok(())

@@ -142,15 +142,9 @@ pub fn gather_add(x: &Tensor, t: &Tensor, idx: &Arc<Vec<u32>>, relu: bool) -> Re
 #[cfg(test)]
 mod tests {
     use super::*;
-    use candle_core::{Device, Var};
+    use crate::model::testing::{max_diff, random_var};
+    use candle_core::Device;
     use rand::{Rng, SeedableRng};
-
-    fn random_var(rng: &mut impl Rng, shape: &[usize]) -> Result<Var> {
-        let v: Vec<f64> = (0..shape.iter().product())
-            .map(|_| rng.random_range(-1.0..1.0))
-            .collect();
-        Var::from_tensor(&Tensor::from_vec(v, shape, &Device::Cpu)?)
-    }
 
     #[test]
     fn gather_add_matches_composed_ops_values_and_gradients() -> Result<()> {
@@ -169,15 +163,12 @@ mod tests {
             if relu {
                 theirs = theirs.relu()?;
             }
-            let diff = (&ours - &theirs)?.abs()?.max_all()?.to_scalar::<f64>()?;
+            let diff = max_diff(&ours, &theirs)?;
             assert!(diff < 1e-12, "values {diff}");
             let go = (ours * &g)?.sum_all()?.backward()?;
             let gt = (theirs * &g)?.sum_all()?.backward()?;
             for v in [&x, &t] {
-                let d = (go.get(v).unwrap() - gt.get(v).unwrap())?
-                    .abs()?
-                    .max_all()?
-                    .to_scalar::<f64>()?;
+                let d = max_diff(go.get(v).unwrap(), gt.get(v).unwrap())?;
                 assert!(d < 1e-10, "gradient {d}");
             }
         }

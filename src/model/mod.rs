@@ -43,4 +43,6 @@ pub use params::Mode;
 pub use region::QueryVoxels;
 
 #[cfg(test)]
+mod testing;
+#[cfg(test)]
 mod tests;

@@ -344,15 +344,9 @@ pub fn plane_conv(x: &Tensor, w: &Tensor, b: &Tensor, relu: bool) -> Result<Tens
 #[cfg(test)]
 mod tests {
     use super::*;
-    use candle_core::{Device, Var};
-    use rand::{Rng, SeedableRng};
-
-    fn random_var(rng: &mut impl Rng, shape: &[usize]) -> Result<Var> {
-        let v: Vec<f64> = (0..shape.iter().product())
-            .map(|_| rng.random_range(-1.0..1.0))
-            .collect();
-        Var::from_tensor(&Tensor::from_vec(v, shape, &Device::Cpu)?)
-    }
+    use crate::model::testing::{max_diff, random_var};
+    use candle_core::Device;
+    use rand::SeedableRng;
 
     /// candle's own NCHW conv2d + bias (+ ReLU), read back channels-last.
     fn reference(x: &Tensor, w: &Tensor, b: &Tensor, relu: bool) -> Result<Tensor> {
@@ -363,10 +357,6 @@ mod tests {
             .broadcast_add(&b.reshape((1, (), 1, 1))?)?;
         let y = if relu { y.relu()? } else { y };
         y.permute((0, 2, 3, 1))
-    }
-
-    fn max_diff(a: &Tensor, b: &Tensor) -> Result<f64> {
-        (a - b)?.abs()?.max_all()?.to_scalar::<f64>()
     }
 
     #[test]
