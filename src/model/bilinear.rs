@@ -17,7 +17,7 @@ use candle_core::backend::BackendStorage;
 use candle_core::{CpuStorage, CustomOp2, Layout, Result, Shape, Tensor, WithDType};
 use rayon::prelude::*;
 
-use super::kernels::{Real, contiguous, same_dtype, to_vec, with_real};
+use super::kernels::{Real, contiguous, relu_masked_grad, same_dtype, to_vec, with_real};
 
 /// The sampling op: `planes (P, H, W, C)`, `uv (Q, S, 2)` → `(Q, S/group, C)`,
 /// each output the sum of `group` consecutive samples (1: plain sampling).
@@ -251,14 +251,7 @@ impl CustomOp2 for Bilinear {
     ) -> Result<(Option<Tensor>, Option<Tensor>)> {
         let d = self.dims(planes.shape(), uv.shape())?;
         with_real!(planes.dtype(), T, {
-            let zero = T::from_f64(0.0);
-            let mut g = to_vec::<T>(grad)?;
-            if self.relu {
-                let y = to_vec::<T>(res)?;
-                g.iter_mut()
-                    .zip(&y)
-                    .for_each(|(g, &y)| *g = if y > zero { *g } else { zero });
-            }
+            let g = relu_masked_grad::<T>(grad, res, self.relu)?;
             let (dp, duv) = backward(
                 &to_vec::<T>(planes)?,
                 &to_vec::<T>(uv)?,

@@ -17,7 +17,7 @@ use candle_core::backend::BackendStorage;
 use candle_core::{CpuStorage, CustomOp2, Layout, Result, Shape, Tensor, WithDType};
 use rayon::prelude::*;
 
-use super::kernels::{Real, contiguous, same_dtype, to_vec, with_real};
+use super::kernels::{Real, contiguous, relu_masked_grad, same_dtype, with_real};
 
 /// Rows per parallel task.
 const ROWS_PER_TASK: usize = 1024;
@@ -108,13 +108,7 @@ impl CustomOp2 for GatherAdd {
         let (_, s, c) = self.check(x.shape(), t.shape())?;
         with_real!(x.dtype(), T, {
             let zero = T::from_f64(0.0);
-            let mut g = to_vec::<T>(grad)?;
-            if self.relu {
-                let y = to_vec::<T>(res)?;
-                g.iter_mut()
-                    .zip(&y)
-                    .for_each(|(g, &y)| *g = if y > zero { *g } else { zero });
-            }
+            let g = relu_masked_grad::<T>(grad, res, self.relu)?;
             let mut dt = vec![zero; s * c];
             for (row, &i) in g.chunks_exact(c).zip(self.idx.iter()) {
                 let i = i as usize;
@@ -142,6 +136,7 @@ pub fn gather_add(x: &Tensor, t: &Tensor, idx: &Arc<Vec<u32>>, relu: bool) -> Re
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::model::kernels::to_vec;
     use crate::model::testing::{max_diff, random_var};
     use candle_core::Device;
     use rand::{Rng, SeedableRng};

@@ -103,6 +103,20 @@ pub fn to_vec<T: WithDType>(t: &Tensor) -> Result<Vec<T>> {
     t.flatten_all()?.to_vec1::<T>()
 }
 
+/// The upstream gradient of an op's output as a vector, zeroed where a fused
+/// ReLU clamped the output (`res` ≤ 0) when `relu`.
+pub fn relu_masked_grad<T: Real>(grad: &Tensor, res: &Tensor, relu: bool) -> Result<Vec<T>> {
+    let mut g = to_vec::<T>(grad)?;
+    if relu {
+        let zero = T::from_f64(0.0);
+        let y = to_vec::<T>(res)?;
+        g.iter_mut()
+            .zip(&y)
+            .for_each(|(g, &y)| *g = if y > zero { *g } else { zero });
+    }
+    Ok(g)
+}
+
 /// Calls `$body` with `$t` bound to f32 or f64 according to `$dtype`.
 macro_rules! with_real {
     ($dtype:expr, $t:ident, $body:expr) => {

@@ -24,7 +24,9 @@ use candle_core::backend::BackendStorage;
 use candle_core::{CpuStorage, CustomOp3, Layout, Result, Shape, Tensor, WithDType};
 use rayon::prelude::*;
 
-use super::kernels::{MatRef, Real, bias_relu, contiguous, matmul, to_vec, with_real};
+use super::kernels::{
+    MatRef, Real, bias_relu, contiguous, matmul, relu_masked_grad, to_vec, with_real,
+};
 
 /// Output pixels per tile (whole rows; at least one row).
 const TILE_PIXELS: usize = 1024;
@@ -307,13 +309,7 @@ impl CustomOp3 for PlaneConv {
         let d = dims(x.shape(), w.shape(), b.shape())?;
         with_real!(x.dtype(), T, {
             let zero = T::from_f64(0.0);
-            let mut g = to_vec::<T>(grad)?;
-            if self.relu {
-                let y = to_vec::<T>(res)?;
-                g.iter_mut()
-                    .zip(&y)
-                    .for_each(|(g, &y)| *g = if y > zero { *g } else { zero });
-            }
+            let g = relu_masked_grad::<T>(grad, res, self.relu)?;
             let wv = to_vec::<T>(w)?;
             let xv = to_vec::<T>(x)?;
             let back = d.with_channels(d.cout, d.cin);
