@@ -31,7 +31,12 @@ pub fn voxel_centre(key: VoxelKey, voxel: f32) -> Point3 {
 }
 
 /// A cheap, deterministic hasher for voxel keys (std's SipHash is several
-/// times slower here, and the keys are not attacker controlled).
+/// times slower here, and the keys are not attacker controlled). Each word
+/// goes through a full 64×64→128-bit multiply with the halves folded, so
+/// every key bit reaches the low hash bits hashbrown picks buckets from (a
+/// plain wrapping multiply left them depending on the low key bits alone:
+/// every voxel of one z-layer of a packed key probed one bucket chain).
+/// `[i32; 3]` keys arrive as 12 bytes and are hashed 8 bytes at a time.
 #[derive(Default, Clone, Copy)]
 pub struct VoxelHasher(u64);
 
@@ -42,8 +47,15 @@ impl Hasher for VoxelHasher {
     }
     #[inline]
     fn write(&mut self, bytes: &[u8]) {
-        for &b in bytes {
-            self.write_u64(u64::from(b));
+        let mut words = bytes.chunks_exact(8);
+        for word in &mut words {
+            self.write_u64(u64::from_le_bytes(word.try_into().expect("8 bytes")));
+        }
+        let rest = words.remainder();
+        if !rest.is_empty() {
+            let mut last = [0u8; 8];
+            last[..rest.len()].copy_from_slice(rest);
+            self.write_u64(u64::from_le_bytes(last));
         }
     }
     #[inline]
@@ -52,7 +64,8 @@ impl Hasher for VoxelHasher {
     }
     #[inline]
     fn write_u64(&mut self, i: u64) {
-        self.0 = (self.0.rotate_left(5) ^ i).wrapping_mul(0x51_7c_c1_b7_27_22_0a_95);
+        let p = u128::from(self.0.rotate_left(5) ^ i) * 0x9E37_79B9_7F4A_7C15_u128;
+        self.0 = (p as u64) ^ ((p >> 64) as u64);
     }
     #[inline]
     fn write_usize(&mut self, i: usize) {

@@ -17,7 +17,8 @@ use rayon::prelude::*;
 use std::collections::HashMap;
 use std::hash::BuildHasherDefault;
 
-use super::sparse::{KeyHasher, SiteMap, pack_key, unpack_key};
+use super::sparse::{SiteMap, pack_key, unpack_key};
+use crate::geometry::voxel::VoxelHasher;
 use crate::geometry::voxel::{voxel_centre, voxel_key};
 
 /// The cylinder's radius and axial range (m).
@@ -188,7 +189,7 @@ pub fn nearest_points(points: &[Point3], queries: &[Point3], reach: f32) -> Vec<
         .collect();
     bucketed.sort_unstable();
     // Cell key -> its run in `bucketed`.
-    let mut cells: HashMap<u64, (u32, u32), BuildHasherDefault<KeyHasher>> = HashMap::default();
+    let mut cells: HashMap<u64, (u32, u32), BuildHasherDefault<VoxelHasher>> = HashMap::default();
     let mut start = 0;
     while start < bucketed.len() {
         let key = bucketed[start].0;

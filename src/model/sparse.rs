@@ -17,45 +17,21 @@
 //! the transposed map) and `dW_k = X_kᵀ · dY_k`, one gemm per offset.
 
 use std::collections::HashMap;
-use std::hash::{BuildHasherDefault, Hasher};
+use std::hash::BuildHasherDefault;
 use std::sync::Arc;
 
 use candle_core::backend::BackendStorage;
 use candle_core::{CpuStorage, CustomOp2, Layout, Result, Shape, Tensor, WithDType};
 use rayon::prelude::*;
 
+use crate::geometry::voxel::VoxelHasher;
+
 use super::kernels::{
     MatRef, Real, contiguous, matmul, same_dtype, split_ranges, to_vec, with_real,
 };
 
 /// Hash map from packed voxel key (batch included) to row.
-pub type SiteMap = HashMap<u64, u32, BuildHasherDefault<KeyHasher>>;
-
-/// Hasher for packed voxel keys: a full 64×64→128-bit multiply with the
-/// halves folded together. hashbrown picks the bucket from the low bits of
-/// the hash; with a plain wrapping multiply (geometry's `VoxelHasher` on one
-/// `u64`) those depend only on the low key bits, i.e. on z alone, and every
-/// voxel of one z-layer probed the same bucket chain.
-#[derive(Default, Clone, Copy)]
-pub struct KeyHasher(u64);
-
-impl Hasher for KeyHasher {
-    #[inline]
-    fn finish(&self) -> u64 {
-        self.0
-    }
-    #[inline]
-    fn write(&mut self, bytes: &[u8]) {
-        for &b in bytes {
-            self.write_u64(self.0 ^ u64::from(b));
-        }
-    }
-    #[inline]
-    fn write_u64(&mut self, key: u64) {
-        let p = u128::from(key ^ self.0) * 0x9E37_79B9_7F4A_7C15_u128;
-        self.0 = (p as u64) ^ ((p >> 64) as u64);
-    }
-}
+pub type SiteMap = HashMap<u64, u32, BuildHasherDefault<VoxelHasher>>;
 
 const COORD_BITS: u32 = 18;
 const COORD_LIMIT: i32 = 1 << (COORD_BITS - 1);
