@@ -8,10 +8,10 @@
 //! calls it in-process.
 
 use std::sync::Arc;
-
-use rayon::prelude::*;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::Instant;
+
+use rayon::prelude::*;
 
 use crate::geometry::workspace::{self, Crop, CropMode};
 use crate::geometry::{Isometry3, Matrix3, Point3, Vector3};

@@ -72,6 +72,10 @@ pub struct Args {
 
 /// Runs `occugrasp eval`.
 pub fn run(args: Args) -> anyhow::Result<()> {
+    anyhow::ensure!(
+        args.collision_check == CollisionCheck::None || args.planner == PlannerArg::Model,
+        "--collision-check applies to --planner model only"
+    );
     let net = match (args.planner, &args.weights) {
         (PlannerArg::Model, Some(path)) => Some(crate::model::net::GraspNet::load(path)?),
         _ => None,
@@ -89,10 +93,6 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             names == manifest.objects,
             "{}: the dataset was made from another object library (check --objects / --library-seed)",
             dir.display()
-        );
-        anyhow::ensure!(
-            args.collision_check == CollisionCheck::None || args.planner == PlannerArg::Model,
-            "--collision-check applies to --planner model only"
         );
         let mut planner: Box<dyn GraspSource> = match (args.planner, &args.grasps) {
             (_, Some(root)) => Box::new(GraspFiles {

@@ -150,6 +150,7 @@ mod tests {
             let mut checked = ModelPlanner { collision, ..model };
             let c = evaluate_dataset(&dir, &source, &mut checked, 10, &|| {}).unwrap();
             assert_eq!(c.ap.views(), 1, "{collision:?}");
+            assert!(c.grasps <= m.grasps, "{collision:?} only removes grasps");
         }
         assert!(m.occupancy.total() > 0);
         let _ = std::fs::remove_dir_all(&dir);
