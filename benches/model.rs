@@ -127,6 +127,7 @@ fn matmul_floor() -> anyhow::Result<()> {
 }
 
 fn main() -> anyhow::Result<()> {
+    occugrasp::allocator::keep_freed_memory();
     let runs = env_or("BENCH_RUNS", 15usize);
     let preset: String = env_or("BENCH_PRESET", "cpu".to_string());
     let points = env_or("BENCH_POINTS", 20_000usize);

@@ -14,7 +14,9 @@
 //! - [`eval`]: GraspNet AP and local occupancy IoU / F1.
 //! - [`train`]: training loop, losses, checkpoints.
 //! - [`cli`]: the `occugrasp` subcommands.
+//! - [`allocator`]: malloc settings of the long-running process.
 
+pub mod allocator;
 pub mod batch;
 pub mod bench;
 pub mod cli;

@@ -42,6 +42,7 @@ fn main() -> anyhow::Result<()> {
         // SAFETY: first statement of main, before any other thread exists.
         unsafe { std::env::set_var("CANDLE_NUM_THREADS", "1") };
     }
+    occugrasp::allocator::keep_freed_memory();
     match Cli::parse().command {
         Command::Serve(args) => cli::serve::run(*args),
         Command::Plan(args) => cli::plan::run(args),
