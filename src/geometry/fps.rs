@@ -10,6 +10,9 @@
 
 use super::Point3;
 
+/// Lanes of the distance update (two SSE or one AVX register of f32).
+const LANES: usize = 8;
+
 /// FPS over `candidates` (indices into `points`), starting at
 /// `candidates[start]`. Returns up to `m` indices into `points`, in the order
 /// they were chosen; fewer than `m` only when there are fewer candidates.
@@ -25,32 +28,52 @@ pub fn farthest_point_sampling(
         return Vec::new();
     }
     let take = m.min(n);
-    let mut chosen = Vec::with_capacity(take);
+    // Candidates gathered once into coordinate columns, so each round is a
+    // branch-free pass (distance, running minimum, per-lane maximum) that
+    // the compiler vectorises, then a scan for the first slot at the maximum
+    // (ties go to the lowest slot). Chosen slots hold -inf and stay there.
+    let column = |axis: usize| -> Vec<f32> {
+        candidates
+            .iter()
+            .map(|&c| points[c as usize][axis])
+            .collect()
+    };
+    let (xs, ys, zs) = (column(0), column(1), column(2));
     let mut min_dist = vec![f32::INFINITY; n];
+    let mut chosen = Vec::with_capacity(take);
     let mut current = start % n;
     for _ in 0..take {
         chosen.push(candidates[current]);
-        let c = points[candidates[current] as usize];
+        let (cx, cy, cz) = (xs[current], ys[current], zs[current]);
         min_dist[current] = f32::NEG_INFINITY;
-        let mut best = usize::MAX;
-        let mut best_dist = f32::NEG_INFINITY;
-        for (slot, (&cand, dist)) in candidates.iter().zip(min_dist.iter_mut()).enumerate() {
-            if *dist == f32::NEG_INFINITY {
-                continue;
-            }
-            let d = (points[cand as usize] - c).norm_squared();
-            if d < *dist {
-                *dist = d;
-            }
-            if *dist > best_dist {
-                best_dist = *dist;
-                best = slot;
+        let mut lane_max = [f32::NEG_INFINITY; LANES];
+        let update = |x: f32, y: f32, z: f32, dist: &mut f32, lane: &mut f32| {
+            let (dx, dy, dz) = (x - cx, y - cy, z - cz);
+            let d = dx * dx + dy * dy + dz * dz;
+            *dist = if d < *dist { d } else { *dist };
+            *lane = if *dist > *lane { *dist } else { *lane };
+        };
+        let blocks = min_dist
+            .chunks_exact_mut(LANES)
+            .zip(xs.chunks_exact(LANES))
+            .zip(ys.chunks_exact(LANES).zip(zs.chunks_exact(LANES)));
+        for ((dists, bx), (by, bz)) in blocks {
+            for l in 0..LANES {
+                update(bx[l], by[l], bz[l], &mut dists[l], &mut lane_max[l]);
             }
         }
-        if best == usize::MAX {
+        let full = n - n % LANES;
+        for i in full..n {
+            update(xs[i], ys[i], zs[i], &mut min_dist[i], &mut lane_max[0]);
+        }
+        let best_dist = lane_max.iter().fold(f32::NEG_INFINITY, |a, &b| a.max(b));
+        if best_dist == f32::NEG_INFINITY {
             break;
         }
-        current = best;
+        current = min_dist
+            .iter()
+            .position(|&d| d == best_dist)
+            .expect("the maximum is one of the distances");
     }
     chosen
 }
@@ -91,14 +114,20 @@ mod tests {
         let points: Vec<Point3> = (0..300)
             .map(|_| Point3::new(rng.random(), rng.random(), rng.random()))
             .collect();
-        let candidates: Vec<u32> = (0..300).filter(|i| i % 3 != 0).collect();
-        for (m, start) in [(1, 0), (17, 5), (64, 100), (200, 199)] {
-            let fast = farthest_point_sampling(&points, &candidates, m, start);
-            assert_eq!(
-                fast,
-                brute_force(&points, &candidates, m, start),
-                "m={m} start={start}"
-            );
+        // 200 candidates (whole lanes) and 203 (a remainder of 3).
+        for candidates in [
+            (0..300).filter(|i| i % 3 != 0).collect::<Vec<u32>>(),
+            (0..203).collect(),
+        ] {
+            for (m, start) in [(1, 0), (17, 5), (64, 100), (200, 199)] {
+                let fast = farthest_point_sampling(&points, &candidates, m, start);
+                assert_eq!(
+                    fast,
+                    brute_force(&points, &candidates, m, start),
+                    "n={} m={m} start={start}",
+                    candidates.len()
+                );
+            }
         }
     }
 
