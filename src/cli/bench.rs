@@ -97,6 +97,10 @@ pub struct Args {
     /// max_batch of the in-process server (and the batched model figure).
     #[arg(long, default_value_t = 8)]
     pub max_batch: usize,
+    /// Batch worker threads of the in-process server (default: the server
+    /// default).
+    #[arg(long)]
+    pub workers: Option<usize>,
     /// Skip the in-process batching-off sweep.
     #[arg(long)]
     pub no_unbatched: bool,
@@ -520,6 +524,9 @@ fn server_base(args: &Args) -> ServerConfig {
     match weights_file(args) {
         Some(path) => config.model.weights = path,
         None => config.model.init_seed = Some(args.init_seed.unwrap_or(0)),
+    }
+    if let Some(workers) = args.workers {
+        config.batch.workers = workers;
     }
     config
 }

@@ -56,7 +56,7 @@ pub struct Args {
     /// Requests per batch at most [default: 8].
     #[arg(long, env = "OCCUGRASP_MAX_BATCH")]
     pub max_batch: Option<usize>,
-    /// How long a batch waits for more requests after its first (ms) [default: 5].
+    /// How long a batch waits for more requests after its first (ms) [default: 0].
     #[arg(long, env = "OCCUGRASP_MAX_DELAY_MS")]
     pub max_delay_ms: Option<u64>,
     /// Requests waiting at most; more are refused with 503 / RESOURCE_EXHAUSTED [default: 64].
