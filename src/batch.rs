@@ -11,13 +11,17 @@
 //! - A request whose deadline passes while it waits is answered
 //!   [`BatchError::DeadlineExceeded`] at its deadline and is skipped without
 //!   compute when its batch forms.
-//! - A panic in the handler fails only the batch it was running; the worker
-//!   carries on with the next one.
+//! - Each output goes back to its caller as soon as the handler delivers it,
+//!   not when the whole batch is done: a caller whose cloud finished first
+//!   sends its next request while the rest of its batch computes, so the
+//!   queue refills and the cores never wait on a batch's slowest member.
+//! - A panic in the handler fails the requests of its batch not yet
+//!   answered; the worker carries on with the next batch.
 //! - [`Batcher::shutdown`] stops accepting, runs what was accepted, and joins
 //!   the workers.
 //!
-//! The batcher knows nothing about grasps: the handler is any function from a
-//! batch of inputs to one output per input.
+//! The batcher knows nothing about grasps: the handler is any function that
+//! delivers one output per input of a batch.
 
 use std::panic::{AssertUnwindSafe, catch_unwind};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -79,8 +83,14 @@ pub struct Batched<O> {
     pub batch_size: usize,
 }
 
-/// The function a worker runs on each batch: one output per input, in order.
-pub type Handler<I, O> = Arc<dyn Fn(Vec<I>) -> Vec<O> + Send + Sync>;
+/// Hands the output for input `i` of a batch to its caller at once (later
+/// deliveries for the same input are ignored).
+pub type Deliver<'a, O> = dyn Fn(usize, O) + Sync + 'a;
+
+/// The function a worker runs on each batch: it delivers one output per
+/// input, by index, each as soon as it is ready. An input left undelivered
+/// when it returns is answered [`BatchError::Failed`].
+pub type Handler<I, O> = Arc<dyn Fn(Vec<I>, &Deliver<'_, O>) + Send + Sync>;
 
 /// Counters and histograms the batcher keeps (rendered by `service::metrics`).
 #[derive(Debug)]
@@ -320,7 +330,7 @@ fn keep_if_live<I, O>(job: Job<I, O>, jobs: &mut Vec<Job<I, O>>, stats: &BatchSt
     jobs.push(job);
 }
 
-fn worker_loop<I, O>(
+fn worker_loop<I, O: Send>(
     batches: &Mutex<std_mpsc::Receiver<Batch<I, O>>>,
     handler: &Handler<I, O>,
     stats: &BatchStats,
@@ -332,7 +342,7 @@ fn worker_loop<I, O>(
     }
 }
 
-fn run_batch<I, O>(batch: Batch<I, O>, handler: &Handler<I, O>, stats: &BatchStats) {
+fn run_batch<I, O: Send>(batch: Batch<I, O>, handler: &Handler<I, O>, stats: &BatchStats) {
     let size = batch.jobs.len();
     stats.batches.fetch_add(1, Ordering::Relaxed);
     stats.batch_size.observe(size as f64);
@@ -342,47 +352,54 @@ fn run_batch<I, O>(batch: Batch<I, O>, handler: &Handler<I, O>, stats: &BatchSta
         let waited = batch.started.saturating_duration_since(job.submitted);
         stats.queue_wait_seconds.observe(waited.as_secs_f64());
         inputs.push(job.input);
-        replies.push((job.reply, waited.as_secs_f64() * 1e3));
+        replies.push(Mutex::new(Some((job.reply, waited.as_secs_f64() * 1e3))));
     }
-    let outcome = catch_unwind(AssertUnwindSafe(|| handler(inputs)));
+    let deliver = |i: usize, output: O| {
+        let reply = replies.get(i).and_then(|slot| take_reply(slot));
+        if let Some((reply, queue_ms)) = reply {
+            let _ = reply.send(Ok(Batched {
+                output,
+                queue_ms,
+                batch_size: size,
+            }));
+        }
+    };
+    let outcome = catch_unwind(AssertUnwindSafe(|| handler(inputs, &deliver)));
     stats
         .batch_seconds
         .observe(batch.started.elapsed().as_secs_f64());
-    let outputs = match outcome {
-        Ok(outputs) if outputs.len() == size => outputs,
-        Ok(outputs) => {
-            stats.failed_batches.fetch_add(1, Ordering::Relaxed);
-            let message = format!(
-                "the handler returned {} outputs for {size} inputs",
-                outputs.len()
-            );
-            return fail_all(replies, &message);
-        }
+    let (panicked, message) = match outcome {
+        Ok(()) => (
+            false,
+            "the batch handler delivered no output for this request".to_owned(),
+        ),
         Err(panic) => {
-            stats.failed_batches.fetch_add(1, Ordering::Relaxed);
             let message = panic_message(panic.as_ref());
-            tracing::error!(batch_size = size, panic = %message, "a batch panicked; its requests fail, the worker goes on");
-            return fail_all(
-                replies,
-                &format!("internal error while computing the batch: {message}"),
-            );
+            tracing::error!(batch_size = size, panic = %message, "a batch panicked; its unanswered requests fail, the worker goes on");
+            (
+                true,
+                format!("internal error while computing the batch: {message}"),
+            )
         }
     };
-    for ((reply, queue_ms), output) in replies.into_iter().zip(outputs) {
-        let _ = reply.send(Ok(Batched {
-            output,
-            queue_ms,
-            batch_size: size,
-        }));
+    let undelivered: Vec<Reply<O>> = replies.iter().filter_map(take_reply).collect();
+    // Counted before the callers hear of it.
+    if panicked || !undelivered.is_empty() {
+        stats.failed_batches.fetch_add(1, Ordering::Relaxed);
+    }
+    for (reply, _) in undelivered {
+        let _ = reply.send(Err(BatchError::Failed(message.clone())));
     }
 }
 
 type Reply<O> = (oneshot::Sender<Result<Batched<O>, BatchError>>, f64);
 
-fn fail_all<O>(replies: Vec<Reply<O>>, message: &str) {
-    for (reply, _) in replies {
-        let _ = reply.send(Err(BatchError::Failed(message.to_owned())));
-    }
+/// The reply of a request not answered yet (a panic elsewhere in the batch
+/// cannot leave the slot unusable).
+fn take_reply<O>(slot: &Mutex<Option<Reply<O>>>) -> Option<Reply<O>> {
+    slot.lock()
+        .unwrap_or_else(std::sync::PoisonError::into_inner)
+        .take()
 }
 
 fn panic_message(panic: &(dyn std::any::Any + Send)) -> String {
@@ -409,15 +426,21 @@ mod tests {
         Instant::now() + LONG
     }
 
+    fn deliver_all(inputs: Vec<u32>, deliver: &Deliver<'_, u32>) {
+        for (i, x) in inputs.into_iter().enumerate() {
+            deliver(i, x * 10);
+        }
+    }
+
     /// A handler that multiplies by ten and records each batch it saw.
     type BatchLog = Arc<Mutex<Vec<Vec<u32>>>>;
 
     fn recording() -> (Handler<u32, u32>, BatchLog) {
         let seen = Arc::new(Mutex::new(Vec::new()));
         let log = seen.clone();
-        let handler: Handler<u32, u32> = Arc::new(move |inputs: Vec<u32>| {
+        let handler: Handler<u32, u32> = Arc::new(move |inputs: Vec<u32>, deliver| {
             log.lock().unwrap().push(inputs.clone());
-            inputs.into_iter().map(|x| x * 10).collect()
+            deliver_all(inputs, deliver);
         });
         (handler, seen)
     }
@@ -431,10 +454,10 @@ mod tests {
         let (started_tx, started_rx) = std_mpsc::channel();
         let (release_tx, release_rx) = std_mpsc::channel::<()>();
         let release_rx = Mutex::new(release_rx);
-        let handler: Handler<u32, u32> = Arc::new(move |inputs: Vec<u32>| {
+        let handler: Handler<u32, u32> = Arc::new(move |inputs: Vec<u32>, deliver| {
             started_tx.send(inputs.clone()).unwrap();
             release_rx.lock().unwrap().recv().unwrap();
-            inputs.into_iter().map(|x| x * 10).collect()
+            deliver_all(inputs, deliver);
         });
         (handler, started_rx, release_tx)
     }
@@ -571,9 +594,11 @@ mod tests {
 
     #[tokio::test]
     async fn a_panic_fails_only_its_batch() {
-        let handler: Handler<u32, u32> = Arc::new(|inputs: Vec<u32>| {
-            assert!(!inputs.contains(&13), "unlucky input");
-            inputs
+        let handler: Handler<u32, u32> = Arc::new(|inputs: Vec<u32>, deliver| {
+            for (i, &x) in inputs.iter().enumerate() {
+                assert!(x != 13, "unlucky input");
+                deliver(i, x);
+            }
         });
         let batcher = Batcher::start(config(1, Duration::ZERO, 4), handler);
         let failed = batcher.submit(13, far_deadline()).await.unwrap_err();
@@ -582,6 +607,44 @@ mod tests {
             "{failed:?}"
         );
         assert_eq!(batcher.submit(7, far_deadline()).await.unwrap().output, 7);
+        assert_eq!(batcher.stats().failed_batches.load(Ordering::Relaxed), 1);
+    }
+
+    #[tokio::test]
+    async fn a_delivered_output_returns_before_its_batch_ends_and_an_undelivered_one_fails() {
+        // Input 0 is delivered at once; the handler then waits for a release
+        // and never delivers input 2.
+        let (release_tx, release_rx) = std_mpsc::channel::<()>();
+        let release_rx = Mutex::new(release_rx);
+        let handler: Handler<u32, u32> = Arc::new(move |inputs: Vec<u32>, deliver| {
+            deliver(0, inputs[0] * 10);
+            release_rx.lock().unwrap().recv().unwrap();
+            deliver(1, inputs[1] * 10);
+            deliver(1, 0);
+        });
+        let batcher = Arc::new(Batcher::start(config(3, LONG, 8), handler));
+        let tasks: Vec<_> = (1..=3u32)
+            .map(|x| {
+                let batcher = batcher.clone();
+                tokio::spawn(async move { batcher.submit(x, far_deadline()).await })
+            })
+            .collect();
+        let mut tasks = tasks.into_iter();
+        let first = tokio::time::timeout(LONG, tasks.next().unwrap())
+            .await
+            .unwrap()
+            .unwrap()
+            .unwrap();
+        assert_eq!((first.output, first.batch_size), (10, 3));
+        assert_eq!(batcher.stats().batches.load(Ordering::Relaxed), 1);
+        release_tx.send(()).unwrap();
+        let second = tasks.next().unwrap().await.unwrap().unwrap();
+        assert_eq!(second.output, 20, "the first delivery counts");
+        let third = tasks.next().unwrap().await.unwrap().unwrap_err();
+        assert!(
+            matches!(&third, BatchError::Failed(m) if m.contains("no output")),
+            "{third:?}"
+        );
         assert_eq!(batcher.stats().failed_batches.load(Ordering::Relaxed), 1);
     }
 

@@ -164,6 +164,9 @@ pub enum PlanError {
     Model(String),
 }
 
+/// What planning one input gives.
+pub type PlanResult = Result<PlanOutput, PlanError>;
+
 /// The model plus the pre- and post-processing around it.
 pub struct Planner {
     model: Arc<dyn GraspModel>,
@@ -199,22 +202,21 @@ impl Planner {
     }
 
     pub fn plan(&self, input: &PlanInput) -> Result<PlanOutput, PlanError> {
-        self.plan_batch(std::slice::from_ref(input))
-            .pop()
-            .expect("one result per input")
+        self.plan_one(input)
     }
 
     /// Plans every input, the batch's clouds in parallel over the cores, each
-    /// through its own forward. A joint forward over the batch gives the same
-    /// answers but spreads each op over both cores with little work per
-    /// thread: `occugrasp bench --points 20000 --concurrency 1,8` measured
-    /// the joint forward of 8 clouds at 73.7 ms per cloud, while separate
-    /// forwards served c = 8 at 20.4 req/s (49 ms per cloud).
-    pub fn plan_batch(&self, inputs: &[PlanInput]) -> Vec<Result<PlanOutput, PlanError>> {
+    /// through its own forward, and hands each result to `deliver` (with the
+    /// input's index) as soon as it is done. A joint forward over the batch
+    /// gives the same answers but spreads each op over both cores with little
+    /// work per thread: `occugrasp bench --points 20000 --concurrency 1,8`
+    /// measured the joint forward of 8 clouds at 73.7 ms per cloud, while
+    /// separate forwards served c = 8 at 20.4 req/s (49 ms per cloud).
+    pub fn plan_batch(&self, inputs: &[PlanInput], deliver: &(dyn Fn(usize, PlanResult) + Sync)) {
         inputs
             .par_iter()
-            .map(|input| self.plan_one(input))
-            .collect()
+            .enumerate()
+            .for_each(|(i, input)| deliver(i, self.plan_one(input)));
     }
 
     fn plan_one(&self, input: &PlanInput) -> Result<PlanOutput, PlanError> {

@@ -7,7 +7,7 @@ use std::sync::{Arc, OnceLock};
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 use crate::batch::{BatchConfig, BatchStats, Batcher, Handler};
-use crate::planner::{CollisionStatus, PlanError, PlanInput, PlanOutput, Planner};
+use crate::planner::{CollisionStatus, PlanError, PlanInput, PlanOutput, PlanResult, Planner};
 use crate::service::decode::{self, Limits};
 use crate::service::metrics::Metrics;
 use crate::service::{ServiceError, proto};
@@ -22,8 +22,6 @@ pub struct Settings {
     /// What an overloaded or not-ready caller is told to wait.
     pub retry_after: Duration,
 }
-
-type PlanResult = Result<PlanOutput, PlanError>;
 
 struct Loaded {
     planner: Arc<Planner>,
@@ -68,7 +66,9 @@ impl Service {
         let planner = Arc::new(planner);
         let worker_planner = planner.clone();
         let handler: Handler<PlanInput, PlanResult> =
-            Arc::new(move |inputs: Vec<PlanInput>| worker_planner.plan_batch(&inputs));
+            Arc::new(move |inputs: Vec<PlanInput>, deliver| {
+                worker_planner.plan_batch(&inputs, deliver)
+            });
         let batcher = Batcher::start(self.settings.batch, handler);
         let info = model_info(&planner, &self.settings);
         if self
