@@ -227,7 +227,7 @@ pub fn fit_table_plane(points: &[Point3], seed: u64) -> Option<Plane> {
         return None;
     }
     let stride = points.len().div_ceil(RANSAC_SCORE_POINTS);
-    let scoring: Vec<Point3> = points.iter().step_by(stride).copied().collect();
+    let scoring = ScoringPoints::new(points.iter().step_by(stride));
     let mut rng = seeded(seed, 1);
     let mut best: Option<(usize, Plane)> = None;
     for _ in 0..RANSAC_ITERATIONS {
@@ -239,7 +239,7 @@ pub fn fit_table_plane(points: &[Point3], seed: u64) -> Option<Plane> {
         ) else {
             continue;
         };
-        let inliers = count_inliers(&scoring, &plane);
+        let inliers = scoring.inliers(&plane);
         if best.is_none_or(|(count, _)| inliers > count) {
             best = Some((inliers, plane));
         }
@@ -305,11 +305,39 @@ fn oriented(normal: Vector3, p: &Point3) -> Plane {
     }
 }
 
-fn count_inliers(points: &[Point3], plane: &Plane) -> usize {
-    points
-        .iter()
-        .filter(|p| plane.signed_distance(p).abs() <= TABLE_INLIER_DISTANCE)
-        .count()
+/// The RANSAC scoring points as coordinate columns, so scoring a hypothesis
+/// is one branch-free pass the compiler vectorises (200 hypotheses × 4,096
+/// points were most of the preprocessing).
+struct ScoringPoints {
+    x: Vec<f32>,
+    y: Vec<f32>,
+    z: Vec<f32>,
+}
+
+impl ScoringPoints {
+    fn new<'a>(points: impl Iterator<Item = &'a Point3>) -> Self {
+        let (mut x, mut y, mut z) = (Vec::new(), Vec::new(), Vec::new());
+        for p in points {
+            x.push(p.x);
+            y.push(p.y);
+            z.push(p.z);
+        }
+        Self { x, y, z }
+    }
+
+    /// Points within [`TABLE_INLIER_DISTANCE`] of `plane` (the same sum as
+    /// [`Plane::signed_distance`]).
+    fn inliers(&self, plane: &Plane) -> usize {
+        let (n, d) = (plane.normal, plane.offset);
+        self.x
+            .iter()
+            .zip(&self.y)
+            .zip(&self.z)
+            .map(|((&x, &y), &z)| {
+                usize::from((n.x * x + n.y * y + n.z * z + d).abs() <= TABLE_INLIER_DISTANCE)
+            })
+            .sum()
+    }
 }
 
 /// Least-squares plane through the inliers of `plane`: the centroid and the
