@@ -201,10 +201,6 @@ impl Planner {
         self.forwards.load(Ordering::Relaxed)
     }
 
-    pub fn plan(&self, input: &PlanInput) -> Result<PlanOutput, PlanError> {
-        self.plan_one(input)
-    }
-
     /// Plans every input, the batch's clouds in parallel over the cores, each
     /// through its own forward, and hands each result to `deliver` (with the
     /// input's index) as soon as it is done. A joint forward over the batch
@@ -216,10 +212,11 @@ impl Planner {
         inputs
             .par_iter()
             .enumerate()
-            .for_each(|(i, input)| deliver(i, self.plan_one(input)));
+            .for_each(|(i, input)| deliver(i, self.plan(input)));
     }
 
-    fn plan_one(&self, input: &PlanInput) -> Result<PlanOutput, PlanError> {
+    /// Plans one input through its own forward.
+    pub fn plan(&self, input: &PlanInput) -> PlanResult {
         let started = Instant::now();
         let cloud = self.preprocess(input)?;
         let preprocess_ms = ms_since(started);
