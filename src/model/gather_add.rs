@@ -136,8 +136,7 @@ pub fn gather_add(x: &Tensor, t: &Tensor, idx: &Arc<Vec<u32>>, relu: bool) -> Re
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::model::kernels::to_vec;
-    use crate::model::testing::{max_diff, random_var};
+    use crate::model::testing::{check_finite_differences, max_diff, random_var};
     use candle_core::Device;
     use rand::{Rng, SeedableRng};
 
@@ -178,37 +177,8 @@ mod tests {
         let t = random_var(&mut rng, &[s, c])?;
         let idx: Arc<Vec<u32>> = Arc::new(vec![0, 2, 2, 1, 0, 2, 1]);
         let g = Tensor::randn(0f64, 1.0, (n, c), &Device::Cpu)?;
-        let loss = |x: &Tensor, t: &Tensor| -> Result<f64> {
-            (gather_add(x, t, &idx, true)? * &g)?
-                .sum_all()?
-                .to_scalar::<f64>()
-        };
-        let grads = (gather_add(x.as_tensor(), t.as_tensor(), &idx, true)? * &g)?
-            .sum_all()?
-            .backward()?;
-        let eps = 1e-6;
-        for (which, var) in [&x, &t].into_iter().enumerate() {
-            let analytic = to_vec::<f64>(grads.get(var).unwrap())?;
-            let base = to_vec::<f64>(var.as_tensor())?;
-            for i in 0..base.len() {
-                let at = |d: f64| -> Result<f64> {
-                    let mut v = base.clone();
-                    v[i] += d;
-                    let moved = Tensor::from_vec(v, var.shape(), &Device::Cpu)?;
-                    if which == 0 {
-                        loss(&moved, t.as_tensor())
-                    } else {
-                        loss(x.as_tensor(), &moved)
-                    }
-                };
-                let fd = (at(eps)? - at(-eps)?) / (2.0 * eps);
-                assert!(
-                    (fd - analytic[i]).abs() < 1e-6,
-                    "arg {which}[{i}] {fd} vs {}",
-                    analytic[i]
-                );
-            }
-        }
-        Ok(())
+        check_finite_differences(&[&x, &t], 1e-6, |a| {
+            (gather_add(&a[0], &a[1], &idx, true)? * &g)?.sum_all()
+        })
     }
 }

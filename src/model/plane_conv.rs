@@ -340,8 +340,7 @@ pub fn plane_conv(x: &Tensor, w: &Tensor, b: &Tensor, relu: bool) -> Result<Tens
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::model::testing::{max_diff, random_var};
-    use candle_core::Device;
+    use crate::model::testing::{check_finite_differences, max_diff, random_var};
     use rand::SeedableRng;
 
     /// candle's own NCHW conv2d + bias (+ ReLU), read back channels-last.
@@ -391,41 +390,8 @@ mod tests {
         let wt = random_var(&mut rng, &[cout, cin, k, k])?;
         let b = random_var(&mut rng, &[cout])?;
         let g = random_var(&mut rng, &[n, h, w, cout])?;
-        let loss = |x: &Tensor, wt: &Tensor, b: &Tensor| -> Result<f64> {
-            (plane_conv(x, wt, b, true)? * g.as_tensor())?
-                .sum_all()?
-                .to_scalar::<f64>()
-        };
-        let grads = (plane_conv(x.as_tensor(), wt.as_tensor(), b.as_tensor(), true)?
-            * g.as_tensor())?
-        .sum_all()?
-        .backward()?;
-        let eps = 1e-6;
-        for which in 0..3 {
-            let var = [&x, &wt, &b][which];
-            let analytic = to_vec::<f64>(grads.get(var).unwrap())?;
-            let base = to_vec::<f64>(var.as_tensor())?;
-            for idx in 0..base.len() {
-                let shifted = |delta: f64| -> Result<f64> {
-                    let mut v = base.clone();
-                    v[idx] += delta;
-                    let t = Tensor::from_vec(v, var.shape(), &Device::Cpu)?;
-                    let mut args = [
-                        x.as_tensor().clone(),
-                        wt.as_tensor().clone(),
-                        b.as_tensor().clone(),
-                    ];
-                    args[which] = t;
-                    loss(&args[0], &args[1], &args[2])
-                };
-                let fd = (shifted(eps)? - shifted(-eps)?) / (2.0 * eps);
-                assert!(
-                    (fd - analytic[idx]).abs() < 1e-6,
-                    "arg {which}[{idx}]: {fd} vs {}",
-                    analytic[idx]
-                );
-            }
-        }
-        Ok(())
+        check_finite_differences(&[&x, &wt, &b], 1e-6, |a| {
+            (plane_conv(&a[0], &a[1], &a[2], true)? * g.as_tensor())?.sum_all()
+        })
     }
 }
