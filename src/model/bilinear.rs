@@ -287,7 +287,7 @@ pub fn bilinear(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::model::testing::max_diff;
+    use crate::model::testing::{assert_gradient_of, assert_same_values_and_gradients};
     use candle_core::{Device, Var};
     use rand::{Rng, SeedableRng};
 
@@ -355,29 +355,8 @@ mod tests {
         let loss = |pv: &[f64], uvv: &[f64]| -> f64 {
             reference(pv, uvv).iter().zip(&gv).map(|(a, b)| a * b).sum()
         };
-        let eps = 1e-6;
-        for idx in 0..pv.len() {
-            let (mut a, mut b) = (pv.clone(), pv.clone());
-            a[idx] += eps;
-            b[idx] -= eps;
-            let fd = (loss(&a, &uvv) - loss(&b, &uvv)) / (2.0 * eps);
-            assert!(
-                (fd - dp[idx]).abs() < 1e-6,
-                "dplanes[{idx}] {fd} vs {}",
-                dp[idx]
-            );
-        }
-        for idx in 0..uvv.len() {
-            let (mut a, mut b) = (uvv.clone(), uvv.clone());
-            a[idx] += eps;
-            b[idx] -= eps;
-            let fd = (loss(&pv, &a) - loss(&pv, &b)) / (2.0 * eps);
-            assert!(
-                (fd - duv[idx]).abs() < 1e-5,
-                "duv[{idx}] {fd} vs {}",
-                duv[idx]
-            );
-        }
+        assert_gradient_of("dplanes", |v| loss(v, &uvv), &pv, &dp, 1, 1e-6);
+        assert_gradient_of("duv", |v| loss(&pv, v), &uvv, &duv, 1, 1e-5);
         Ok(())
     }
 
@@ -396,15 +375,7 @@ mod tests {
         let (pv, uvv) = (Var::from_tensor(&planes)?, Var::from_tensor(&uv)?);
         let fused = bilinear(pv.as_tensor(), uvv.as_tensor(), &plane_of, 3, true)?;
         let composed = bilinear(pv.as_tensor(), uvv.as_tensor(), &plane_of, 3, false)?.relu()?;
-        let diff = max_diff(&fused, &composed)?;
-        assert!(diff < 1e-12, "relu values {diff}");
-        let g = Tensor::randn(0f64, 1.0, fused.shape(), &dev)?;
-        let gf = (fused * &g)?.sum_all()?.backward()?;
-        let gc = (composed * &g)?.sum_all()?.backward()?;
-        for v in [&pv, &uvv] {
-            let d = max_diff(gf.get(v).unwrap(), gc.get(v).unwrap())?;
-            assert!(d < 1e-10, "relu gradient {d}");
-        }
+        assert_same_values_and_gradients(&fused, &composed, &[&pv, &uvv])?;
         Ok(())
     }
 }

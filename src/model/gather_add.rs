@@ -136,7 +136,9 @@ pub fn gather_add(x: &Tensor, t: &Tensor, idx: &Arc<Vec<u32>>, relu: bool) -> Re
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::model::testing::{check_finite_differences, max_diff, random_var};
+    use crate::model::testing::{
+        assert_same_values_and_gradients, check_finite_differences, random_var,
+    };
     use candle_core::Device;
     use rand::{Rng, SeedableRng};
 
@@ -149,7 +151,6 @@ mod tests {
         let t = random_var(&mut rng, &[s, c])?;
         let idx: Arc<Vec<u32>> =
             Arc::new((0..n).map(|_| rng.random_range(0..s as u32 - 1)).collect());
-        let g = Tensor::randn(0f64, 1.0, (n, c), &Device::Cpu)?;
         let idx_t = Tensor::from_slice(&idx, n, &Device::Cpu)?;
         for relu in [false, true] {
             let ours = gather_add(x.as_tensor(), t.as_tensor(), &idx, relu)?;
@@ -157,14 +158,7 @@ mod tests {
             if relu {
                 theirs = theirs.relu()?;
             }
-            let diff = max_diff(&ours, &theirs)?;
-            assert!(diff < 1e-12, "values {diff}");
-            let go = (ours * &g)?.sum_all()?.backward()?;
-            let gt = (theirs * &g)?.sum_all()?.backward()?;
-            for v in [&x, &t] {
-                let d = max_diff(go.get(v).unwrap(), gt.get(v).unwrap())?;
-                assert!(d < 1e-10, "gradient {d}");
-            }
+            assert_same_values_and_gradients(&ours, &theirs, &[&x, &t])?;
         }
         Ok(())
     }

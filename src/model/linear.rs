@@ -187,23 +187,22 @@ pub fn linear(x: &Tensor, w: &Tensor, b: &Tensor, relu: bool) -> Result<Tensor> 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::model::testing::{
+        assert_same_values_and_gradients, check_finite_differences, random_var,
+    };
     use candle_core::{Device, Var};
-    use rand::{Rng, SeedableRng};
+    use rand::SeedableRng;
 
     #[test]
     fn linear_matches_composed_ops_values_and_gradients() -> Result<()> {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(31);
-        let dev = Device::Cpu;
         // More rows than one block, so the blocked paths are exercised.
         let (n, k, m) = (BLOCK_ROWS + 37, 5, 4);
-        let mut rand_var = |shape: &[usize]| -> Result<Var> {
-            let v: Vec<f64> = (0..shape.iter().product())
-                .map(|_| rng.random_range(-1.0..1.0))
-                .collect();
-            Var::from_tensor(&Tensor::from_vec(v, shape, &dev)?)
-        };
-        let (x, w, b) = (rand_var(&[n, k])?, rand_var(&[k, m])?, rand_var(&[m])?);
-        let g = Tensor::randn(0f64, 1.0, (n, m), &dev)?;
+        let (x, w, b) = (
+            random_var(&mut rng, &[n, k])?,
+            random_var(&mut rng, &[k, m])?,
+            random_var(&mut rng, &[m])?,
+        );
         for relu in [false, true] {
             let fused = linear(x.as_tensor(), w.as_tensor(), b.as_tensor(), relu)?;
             let mut composed = x
@@ -213,16 +212,7 @@ mod tests {
             if relu {
                 composed = composed.relu()?;
             }
-            let diff = (&fused - &composed)?.abs()?.max_all()?.to_scalar::<f64>()?;
-            assert!(diff < 1e-12, "values {diff}");
-            let gf = (fused * &g)?.sum_all()?.backward()?;
-            let gc = (composed * &g)?.sum_all()?.backward()?;
-            for v in [&x, &w, &b] {
-                let a = gf.get(v.as_tensor()).unwrap();
-                let c = gc.get(v.as_tensor()).unwrap();
-                let diff = (a - c)?.abs()?.max_all()?.to_scalar::<f64>()?;
-                assert!(diff < 1e-10, "gradient {diff}");
-            }
+            assert_same_values_and_gradients(&fused, &composed, &[&x, &w, &b])?;
         }
         Ok(())
     }
@@ -234,33 +224,9 @@ mod tests {
         let w = Var::from_tensor(&Tensor::randn(0f64, 1.0, (3, 4), &dev)?)?;
         let b = Var::from_tensor(&Tensor::randn(0f64, 1.0, 4, &dev)?)?;
         let g = Tensor::randn(0f64, 1.0, (6, 4), &dev)?;
-        let loss = |x: &Tensor, w: &Tensor| -> Result<f64> {
-            (linear(x, w, b.as_tensor(), true)? * &g)?
-                .sum_all()?
-                .to_scalar::<f64>()
-        };
-        let grads = (linear(x.as_tensor(), w.as_tensor(), b.as_tensor(), true)? * &g)?
-            .sum_all()?
-            .backward()?;
-        let eps = 1e-6;
-        for (var, other_is_x) in [(&x, false), (&w, true)] {
-            let an = to_vec::<f64>(grads.get(var.as_tensor()).unwrap())?;
-            let base = to_vec::<f64>(var.as_tensor())?;
-            for idx in 0..base.len() {
-                let shifted = |d: f64| -> Result<Tensor> {
-                    let mut v = base.clone();
-                    v[idx] += d;
-                    Tensor::from_vec(v, var.as_tensor().shape(), &dev)
-                };
-                let (p, m) = (shifted(eps)?, shifted(-eps)?);
-                let fd = if other_is_x {
-                    (loss(x.as_tensor(), &p)? - loss(x.as_tensor(), &m)?) / (2.0 * eps)
-                } else {
-                    (loss(&p, w.as_tensor())? - loss(&m, w.as_tensor())?) / (2.0 * eps)
-                };
-                assert!((fd - an[idx]).abs() < 1e-6, "{fd} vs {}", an[idx]);
-            }
-        }
+        check_finite_differences(&[&x, &w, &b], 1e-6, |a| {
+            (linear(&a[0], &a[1], &a[2], true)? * &g)?.sum_all()
+        })?;
         Ok(())
     }
 }

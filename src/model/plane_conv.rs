@@ -340,7 +340,9 @@ pub fn plane_conv(x: &Tensor, w: &Tensor, b: &Tensor, relu: bool) -> Result<Tens
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::model::testing::{check_finite_differences, max_diff, random_var};
+    use crate::model::testing::{
+        assert_same_values_and_gradients, check_finite_differences, random_var,
+    };
     use rand::SeedableRng;
 
     /// candle's own NCHW conv2d + bias (+ ReLU), read back channels-last.
@@ -363,20 +365,10 @@ mod tests {
             let x = random_var(&mut rng, &[n, h, w, cin])?;
             let wt = random_var(&mut rng, &[cout, cin, k, k])?;
             let b = random_var(&mut rng, &[cout])?;
-            let g = random_var(&mut rng, &[n, h, w, cout])?;
             for relu in [false, true] {
                 let ours = plane_conv(x.as_tensor(), wt.as_tensor(), b.as_tensor(), relu)?;
                 let theirs = reference(x.as_tensor(), wt.as_tensor(), b.as_tensor(), relu)?;
-                assert!(
-                    max_diff(&ours, &theirs)? < 1e-12,
-                    "values k={k} relu={relu}"
-                );
-                let go = (ours * g.as_tensor())?.sum_all()?.backward()?;
-                let gt = (theirs * g.as_tensor())?.sum_all()?.backward()?;
-                for v in [&x, &wt, &b] {
-                    let (a, c) = (go.get(v).unwrap(), gt.get(v).unwrap());
-                    assert!(max_diff(a, c)? < 1e-10, "gradient k={k} relu={relu}");
-                }
+                assert_same_values_and_gradients(&ours, &theirs, &[&x, &wt, &b])?;
             }
         }
         Ok(())

@@ -167,6 +167,7 @@ pub fn group_max(x: &Tensor, group: usize) -> Result<Tensor> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::model::testing::assert_gradient_of;
     use candle_core::{Device, Var};
     use rand::{Rng, SeedableRng};
 
@@ -212,18 +213,7 @@ mod tests {
         let grads = (out * g)?.sum_all()?.backward()?;
         let ds = to_vec::<f64>(grads.get(src.as_tensor()).unwrap())?;
         let loss = |sv: &[f64]| -> f64 { reference(sv).iter().zip(&gv).map(|(a, b)| a * b).sum() };
-        let eps = 1e-6;
-        for idx in 0..sv.len() {
-            let (mut p, mut m) = (sv.clone(), sv.clone());
-            p[idx] += eps;
-            m[idx] -= eps;
-            let fd = (loss(&p) - loss(&m)) / (2.0 * eps);
-            assert!(
-                (fd - ds[idx]).abs() < 1e-6,
-                "grad[{idx}] fd {fd} vs {}",
-                ds[idx]
-            );
-        }
+        assert_gradient_of("dsrc", loss, &sv, &ds, 1, 1e-6);
         Ok(())
     }
 

@@ -382,6 +382,7 @@ pub fn sparse_conv(x: &Tensor, w: &Tensor, map: &Arc<KernelMap>) -> Result<Tenso
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::model::testing::assert_gradient_of;
     use candle_core::{DType, Device, Var};
     use rand::{Rng, SeedableRng};
 
@@ -502,21 +503,8 @@ mod tests {
                 .map(|(a, b)| a * b)
                 .sum()
         };
-        let eps = 1e-6;
-        for idx in (0..xv.len()).step_by(7) {
-            let (mut p, mut m) = (xv.clone(), xv.clone());
-            p[idx] += eps;
-            m[idx] -= eps;
-            let fd = (loss(&p, &wv) - loss(&m, &wv)) / (2.0 * eps);
-            assert!((fd - dx[idx]).abs() < 1e-6, "dx[{idx}] {fd} vs {}", dx[idx]);
-        }
-        for idx in (0..wv.len()).step_by(5) {
-            let (mut p, mut m) = (wv.clone(), wv.clone());
-            p[idx] += eps;
-            m[idx] -= eps;
-            let fd = (loss(&xv, &p) - loss(&xv, &m)) / (2.0 * eps);
-            assert!((fd - dw[idx]).abs() < 1e-6, "dw[{idx}] {fd} vs {}", dw[idx]);
-        }
+        assert_gradient_of("dx", |v| loss(v, &wv), &xv, &dx, 7, 1e-6);
+        assert_gradient_of("dw", |v| loss(&xv, v), &wv, &dw, 5, 1e-6);
         Ok(())
     }
 
