@@ -9,8 +9,8 @@
 //!
 //! Everything is deterministic for a given seed.
 
-use rand::SeedableRng;
 use rand::seq::index;
+use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 use super::{Isometry3, Matrix3, Point3, UnitQuaternion, Vector3};
@@ -208,15 +208,20 @@ pub fn preprocess(
 /// are enough, else all of them plus duplicates drawn with replacement (as
 /// GSNet pads small clouds). Deterministic for a seed.
 pub fn sample_indices(available: usize, wanted: usize, seed: u64) -> Vec<usize> {
+    sample_indices_with(available, wanted, &mut seeded(seed, 2))
+}
+
+/// [`sample_indices`] drawing from `rng` (training carries one RNG through
+/// a whole run).
+pub fn sample_indices_with(available: usize, wanted: usize, rng: &mut impl Rng) -> Vec<usize> {
     if available == 0 {
         return Vec::new();
     }
-    let mut rng = seeded(seed, 2);
     if available >= wanted {
-        return index::sample(&mut rng, available, wanted).into_vec();
+        return index::sample(rng, available, wanted).into_vec();
     }
     let mut picks: Vec<usize> = (0..available).collect();
-    picks.extend((available..wanted).map(|_| rand::Rng::random_range(&mut rng, 0..available)));
+    picks.extend((available..wanted).map(|_| rng.random_range(0..available)));
     picks
 }
 
@@ -447,6 +452,7 @@ mod tests {
         assert_eq!(padded.len(), 25);
         assert_eq!(&padded[..10], &(0..10).collect::<Vec<_>>()[..]);
         assert!(padded.iter().all(|&i| i < 10));
+        assert!(sample_indices(0, 3, 1).is_empty());
     }
 
     #[test]

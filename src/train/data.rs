@@ -6,8 +6,8 @@
 //! spec §2.1), so sampling is the only preprocessing left: N points without
 //! replacement, padded with random duplicates when fewer exist (spec §2.1
 //! step 3). The service's table-plane crop (`geometry::workspace`) selects
-//! the same box on such clouds; once it is on main, training and validation
-//! call it instead of [`sample_indices`], so both crop through one function.
+//! the same box on such clouds, and the sampling is the service's own
+//! ([`sample_indices_with`]).
 //!
 //! Samples are built on the loader thread; the scene (exact shapes, labels
 //! and collision masks) travels with the sample because the seed targets can
@@ -22,6 +22,7 @@ use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 
 use super::augment::Augmentation;
+use crate::geometry::workspace::sample_indices_with;
 use crate::geometry::{Isometry3, Point3};
 use crate::synth::dataset::{
     LoadedScene, Manifest, ObjectSource, load_scene, load_view, read_manifest,
@@ -131,7 +132,7 @@ impl TrainSet {
             "{} scene {scene_index} view {view_index}: {available} points, at least {MIN_POINTS} needed",
             split.dir.display()
         );
-        let chosen = sample_indices(available, self.num_points, rng);
+        let chosen = sample_indices_with(available, self.num_points, rng);
         let augmentation = if augment {
             Augmentation::sample(rng)
         } else {
@@ -155,38 +156,5 @@ impl TrainSet {
             augmentation,
             model_seed: rng.random(),
         })
-    }
-}
-
-/// `wanted` indices into `0..available`: distinct when possible, otherwise
-/// all of them followed by random duplicates (GSNet's sampling, spec §2.1).
-pub fn sample_indices(available: usize, wanted: usize, rng: &mut impl Rng) -> Vec<usize> {
-    if available == 0 {
-        return Vec::new();
-    }
-    if available >= wanted {
-        return rand::seq::index::sample(rng, available, wanted).into_vec();
-    }
-    let mut out: Vec<usize> = (0..available).collect();
-    out.extend((available..wanted).map(|_| rng.random_range(0..available)));
-    out
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-    use rand::SeedableRng;
-
-    #[test]
-    fn sampling_is_distinct_when_possible_and_pads_otherwise() {
-        let mut rng = ChaCha8Rng::seed_from_u64(1);
-        let mut a = sample_indices(100, 40, &mut rng);
-        a.sort();
-        a.dedup();
-        assert_eq!(a.len(), 40);
-        let b = sample_indices(5, 9, &mut rng);
-        assert_eq!(&b[..5], &[0, 1, 2, 3, 4]);
-        assert!(b.iter().all(|&i| i < 5));
-        assert!(sample_indices(0, 3, &mut rng).is_empty());
     }
 }

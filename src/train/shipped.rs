@@ -11,10 +11,10 @@ use anyhow::Context;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
-use super::data::sample_indices;
 use crate::eval::ap::ApAccumulator;
 use crate::eval::view::ViewJudge;
 use crate::geometry::Point3;
+use crate::geometry::workspace::sample_indices_with;
 use crate::model::GraspNet;
 use crate::synth::collide::{EMPTY_SAMPLE_SPACING, SceneCollider};
 use crate::synth::dataset::{CROP_MARGIN, scene_centre};
@@ -62,7 +62,7 @@ pub fn fixed_scene_ap(weights: &Path, views: usize) -> anyhow::Result<f64> {
         );
         let mut sample_rng = ChaCha8Rng::seed_from_u64(0);
         let points: Vec<Point3> =
-            sample_indices(cloud.points.len(), net.config().num_points, &mut sample_rng)
+            sample_indices_with(cloud.points.len(), net.config().num_points, &mut sample_rng)
                 .iter()
                 .map(|&i| cloud.points[i])
                 .collect();
