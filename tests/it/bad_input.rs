@@ -9,7 +9,7 @@ use serde_json::{Value, json};
 use tonic::Code;
 use tonic::codec::{Codec, DecodeBuf, Decoder, EncodeBuf, Encoder};
 
-use crate::common::{self, cloud_request, options, raw_cloud_request, scene};
+use crate::common::{self, cloud_request, json_points, options, raw_cloud_request, scene};
 
 /// Sends raw bytes as a gRPC message, to test what a typed client cannot send.
 #[derive(Clone, Copy, Default)]
@@ -168,7 +168,7 @@ fn depth(data: Vec<u8>, fx: f32) -> (proto::PlanRequest, Value) {
 
 #[tokio::test(flavor = "multi_thread")]
 async fn every_bad_input_gets_its_documented_error_and_the_server_keeps_serving() {
-    let ok_cloud: Vec<[f32; 3]> = scene(0).iter().map(|p| [p.x, p.y, p.z]).collect();
+    let ok_cloud = json_points(&scene(0));
     let cloud_json = |bytes: &[u8]| json!({"cloud": {"xyz_b64": b64(bytes)}});
 
     check_everywhere(

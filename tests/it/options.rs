@@ -7,7 +7,7 @@ use serde_json::{Value, json};
 
 use occugrasp::service::json::PlanResponse;
 
-use crate::common::{self, scene};
+use crate::common::{self, json_points, scene};
 
 async fn plan(body: Value) -> PlanResponse {
     let response = reqwest::Client::new()
@@ -22,12 +22,8 @@ async fn plan(body: Value) -> PlanResponse {
     serde_json::from_str(&text).unwrap()
 }
 
-fn scene_json() -> Vec<[f32; 3]> {
-    scene(0).iter().map(|p| [p.x, p.y, p.z]).collect()
-}
-
 fn base(extra: Value) -> Value {
-    let mut body = json!({"cloud": {"points": scene_json()}, "seed": 3, "collision_check": false, "max_grasps": 1024});
+    let mut body = json!({"cloud": {"points": json_points(&scene(0))}, "seed": 3, "collision_check": false, "max_grasps": 1024});
     for (key, value) in extra.as_object().unwrap() {
         body[key] = value.clone();
     }
@@ -178,7 +174,7 @@ fn closes_on(g: &occugrasp::service::json::Grasp, points: &[[f32; 3]]) -> bool {
 
 #[tokio::test(flavor = "multi_thread")]
 async fn a_target_label_keeps_only_grasps_closing_on_the_target() {
-    let points = scene_json();
+    let points = json_points(&scene(0));
     // Label 2: the first box (x < -0.04 above the table).
     let labels: Vec<u32> = points
         .iter()

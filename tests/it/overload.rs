@@ -5,7 +5,19 @@ use std::time::{Duration, Instant};
 
 use occugrasp::service::proto;
 
-use crate::common::{Gate, Options, TestServer, cloud_request, options, scene};
+use crate::common::{Gate, Options, TestServer, cloud_request, json_points, options, scene};
+
+/// One request that reaches the held model and waits there until the gate opens.
+async fn hold_one_request(
+    server: &TestServer,
+    gate: &Gate,
+) -> tokio::task::JoinHandle<Result<tonic::Response<proto::PlanResponse>, tonic::Status>> {
+    let mut client = server.grpc_client().await;
+    let running =
+        tokio::spawn(async move { client.plan(cloud_request(&scene(0), options(1))).await });
+    gate.wait_for_arrivals(1).await;
+    running
+}
 
 fn held_server(gate: &std::sync::Arc<Gate>) -> Options {
     Options {
@@ -20,13 +32,7 @@ fn held_server(gate: &std::sync::Arc<Gate>) -> Options {
 async fn a_full_queue_refuses_at_once_on_every_transport() {
     let gate = Gate::closed();
     let server = TestServer::start(held_server(&gate)).await.ready().await;
-    let mut running_client = server.grpc_client().await;
-    let running = tokio::spawn(async move {
-        running_client
-            .plan(cloud_request(&scene(0), options(1)))
-            .await
-    });
-    gate.wait_for_arrivals(1).await;
+    let running = hold_one_request(&server, &gate).await;
     let mut queued_client = server.grpc_client().await;
     let queued = tokio::spawn(async move {
         queued_client
@@ -50,7 +56,7 @@ async fn a_full_queue_refuses_at_once_on_every_transport() {
     );
     let http = reqwest::Client::new()
         .post(server.url("/v1/grasps"))
-        .json(&serde_json::json!({"cloud": {"points": scene(2).iter().map(|p| [p.x, p.y, p.z]).collect::<Vec<_>>()}}))
+        .json(&serde_json::json!({"cloud": {"points": json_points(&scene(2))}}))
         .send()
         .await
         .unwrap();
@@ -90,13 +96,7 @@ async fn a_deadline_passing_in_the_queue_is_deadline_exceeded() {
     .await
     .ready()
     .await;
-    let mut running_client = server.grpc_client().await;
-    let running = tokio::spawn(async move {
-        running_client
-            .plan(cloud_request(&scene(0), options(1)))
-            .await
-    });
-    gate.wait_for_arrivals(1).await;
+    let running = hold_one_request(&server, &gate).await;
 
     let mut client = server.grpc_client().await;
     // The request's own timeout (a grpc-timeout header also arms the client's
@@ -112,7 +112,7 @@ async fn a_deadline_passing_in_the_queue_is_deadline_exceeded() {
         .await
         .unwrap_err();
     assert_eq!(expired.code(), tonic::Code::DeadlineExceeded, "{expired:?}");
-    let mut body = serde_json::json!({"cloud": {"points": scene(1).iter().map(|p| [p.x, p.y, p.z]).collect::<Vec<_>>()}});
+    let mut body = serde_json::json!({"cloud": {"points": json_points(&scene(1))}});
     body["timeout_ms"] = 200.into();
     let http = reqwest::Client::new()
         .post(server.url("/v1/grasps"))

@@ -6,7 +6,7 @@ use occugrasp::service::decode::decode_options;
 use occugrasp::service::{json, proto};
 use prost::Message;
 
-use crate::common::{self, cloud_request, options, scene};
+use crate::common::{self, cloud_request, json_points, options, scene};
 
 fn assert_design_shape(grasps: &[json::Grasp]) {
     assert!(!grasps.is_empty(), "no grasps");
@@ -52,8 +52,7 @@ async fn via_zenoh(request: proto::PlanRequest) -> json::PlanResponse {
 }
 
 fn json_body(points: &[occugrasp::geometry::Point3], seed: u64) -> serde_json::Value {
-    let points: Vec<[f32; 3]> = points.iter().map(|p| [p.x, p.y, p.z]).collect();
-    serde_json::json!({"cloud": {"points": points}, "seed": seed, "max_grasps": 20, "collision_check": false})
+    serde_json::json!({"cloud": {"points": json_points(points)}, "seed": seed, "max_grasps": 20, "collision_check": false})
 }
 
 #[tokio::test(flavor = "multi_thread")]

@@ -384,6 +384,11 @@ pub fn packed(points: &[Point3]) -> bytes::Bytes {
         .into()
 }
 
+/// The HTTP API's `cloud.points`: one `[x, y, z]` per point.
+pub fn json_points(points: &[Point3]) -> Vec<[f32; 3]> {
+    points.iter().map(|p| [p.x, p.y, p.z]).collect()
+}
+
 pub fn cloud_request(points: &[Point3], options: proto::PlanOptions) -> proto::PlanRequest {
     proto::PlanRequest {
         input: Some(proto::plan_request::Input::Cloud(proto::PointCloud {
