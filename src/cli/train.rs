@@ -24,6 +24,10 @@ pub struct Options {
     /// Only write the checkpoint's weights to this file (compact, f16), then exit.
     #[arg(long, value_name = "WEIGHTS")]
     pub export: Option<PathBuf>,
+    /// With `--export`: write the element-wise mean of these weight files
+    /// (snapshots of one run, one config) instead of the checkpoint.
+    #[arg(long, value_name = "WEIGHTS", num_args = 1.., requires = "export")]
+    pub average: Vec<PathBuf>,
     /// Only print the AP of this weight file on the fixed seeded scene of the
     /// shipped-weights test (2 views), then exit.
     #[arg(long, value_name = "WEIGHTS")]

@@ -92,6 +92,36 @@ fn empty_or_bad_clouds_are_errors_not_panics() -> anyhow::Result<()> {
 }
 
 #[test]
+fn the_average_of_networks_is_their_element_wise_mean() -> anyhow::Result<()> {
+    let nets = [
+        GraspNet::new(Config::tiny(), 1)?,
+        GraspNet::new(Config::tiny(), 2)?,
+    ];
+    let mean = GraspNet::average(&nets, DType::F32)?;
+    for (name, var) in mean.vars() {
+        let (a, b) = (
+            nets[0].vars()[name].as_tensor(),
+            nets[1].vars()[name].as_tensor(),
+        );
+        let diff = (var.as_tensor() - ((a + b)? / 2.0)?)?
+            .abs()?
+            .max_all()?
+            .to_scalar::<f32>()?;
+        assert!(diff < 1e-6, "{name}: {diff}");
+    }
+    // The mean of one network is that network, inference folds included.
+    let alone = GraspNet::average(&nets[..1], DType::F32)?;
+    let c = &clouds(1)[0];
+    assert_same(&nets[0].infer(&[c], 1)?[0], &alone.infer(&[c], 1)?[0], 0.0);
+    let other = Config::tiny().with_variant(Variant::NoOccupancy);
+    let mixed = [GraspNet::new(Config::tiny(), 1)?, GraspNet::new(other, 1)?];
+    let err = GraspNet::average(&mixed, DType::F32).unwrap_err();
+    assert!(err.to_string().contains("another config"), "{err}");
+    assert!(GraspNet::average(&[], DType::F32).is_err());
+    Ok(())
+}
+
+#[test]
 fn weights_round_trip_and_mismatches_name_the_tensor() -> anyhow::Result<()> {
     let dir = std::env::temp_dir().join(format!("occugrasp-model-test-{}", std::process::id()));
     std::fs::create_dir_all(&dir)?;

@@ -91,6 +91,30 @@ impl GraspNet {
         net.refresh_inference_weights()?;
         Ok(net)
     }
+
+    /// The element-wise mean of networks of one config (every parameter and
+    /// batch-norm running statistic), in `dtype`. Averaging late snapshots of
+    /// one training run (stochastic weight averaging, Izmailov et al. 2018)
+    /// smooths the step-to-step noise of its weights.
+    pub fn average(nets: &[GraspNet], dtype: DType) -> anyhow::Result<Self> {
+        let first = nets.first().context("no network to average")?;
+        for (i, other) in nets.iter().enumerate().skip(1) {
+            anyhow::ensure!(
+                other.config() == first.config(),
+                "network {i} has another config than network 0"
+            );
+        }
+        let mut mean = GraspNet::new_with_dtype(first.config().clone(), 0, dtype)?;
+        for (name, var) in mean.vars() {
+            let mut sum = first.vars()[name].as_tensor().to_dtype(DType::F64)?;
+            for other in &nets[1..] {
+                sum = (sum + other.vars()[name].as_tensor().to_dtype(DType::F64)?)?;
+            }
+            var.set(&(sum / nets.len() as f64)?.to_dtype(dtype)?)?;
+        }
+        mean.refresh_inference_weights()?;
+        Ok(mean)
+    }
 }
 
 fn config_of(bytes: &[u8]) -> anyhow::Result<Config> {

@@ -125,6 +125,9 @@ fn record_stretch(
 /// Runs one training stretch (or `--export`) as `args` describe.
 pub fn run(args: &Options) -> anyhow::Result<()> {
     if let Some(out) = &args.export {
+        if !args.average.is_empty() {
+            return export_average(&args.average, out);
+        }
         return export(&args.run_dir.join(CHECKPOINT), out);
     }
     let config = model_config(args)?;
@@ -214,9 +217,26 @@ pub fn run(args: &Options) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// Writes the mean of weight files (snapshots of one run) as an f16 weight
+/// file.
+pub fn export_average(inputs: &[PathBuf], out: &Path) -> anyhow::Result<()> {
+    let nets = inputs
+        .iter()
+        .map(GraspNet::load)
+        .collect::<anyhow::Result<Vec<_>>>()?;
+    let mean = GraspNet::average(&nets, DType::F16)?;
+    save_compact(&mean, out)?;
+    println!(
+        "wrote {} (f16), the mean of {} weight files",
+        out.display(),
+        nets.len()
+    );
+    Ok(())
+}
+
 /// Writes the checkpoint's weights as an f16 weight file (the model loader
 /// converts back to f32), with the config in its header.
-pub fn export(checkpoint: &Path, out: &PathBuf) -> anyhow::Result<()> {
+pub fn export(checkpoint: &Path, out: &Path) -> anyhow::Result<()> {
     let saved = super::checkpoint::load(checkpoint)?;
     let config: Config =
         serde_json::from_value(saved.meta.run["config"].clone()).with_context(|| {
@@ -227,10 +247,7 @@ pub fn export(checkpoint: &Path, out: &PathBuf) -> anyhow::Result<()> {
         })?;
     let compact = GraspNet::new_with_dtype(config, 0, DType::F16)?;
     super::checkpoint::restore_params(compact.vars(), &saved.params)?;
-    if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
-        std::fs::create_dir_all(dir)?;
-    }
-    compact.save(out)?;
+    save_compact(&compact, out)?;
     println!(
         "wrote {} (f16) from step {} of {}",
         out.display(),
@@ -238,4 +255,11 @@ pub fn export(checkpoint: &Path, out: &PathBuf) -> anyhow::Result<()> {
         checkpoint.display()
     );
     Ok(())
+}
+
+fn save_compact(net: &GraspNet, out: &Path) -> anyhow::Result<()> {
+    if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir)?;
+    }
+    net.save(out)
 }
