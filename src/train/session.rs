@@ -224,8 +224,11 @@ pub fn export_average(inputs: &[PathBuf], out: &Path) -> anyhow::Result<()> {
         .iter()
         .map(GraspNet::load)
         .collect::<anyhow::Result<Vec<_>>>()?;
-    let mean = GraspNet::average(&nets, DType::F16)?;
-    save_compact(&mean, out)?;
+    let mean = GraspNet::average(&nets, DType::F16).with_context(|| {
+        let names: Vec<String> = inputs.iter().map(|p| p.display().to_string()).collect();
+        format!("averaging {}", names.join(", "))
+    })?;
+    save_creating_dir(&mean, out)?;
     println!(
         "wrote {} (f16), the mean of {} weight files",
         out.display(),
@@ -247,7 +250,7 @@ pub fn export(checkpoint: &Path, out: &Path) -> anyhow::Result<()> {
         })?;
     let compact = GraspNet::new_with_dtype(config, 0, DType::F16)?;
     super::checkpoint::restore_params(compact.vars(), &saved.params)?;
-    save_compact(&compact, out)?;
+    save_creating_dir(&compact, out)?;
     println!(
         "wrote {} (f16) from step {} of {}",
         out.display(),
@@ -257,7 +260,8 @@ pub fn export(checkpoint: &Path, out: &Path) -> anyhow::Result<()> {
     Ok(())
 }
 
-fn save_compact(net: &GraspNet, out: &Path) -> anyhow::Result<()> {
+/// Saves `net` to `out`, creating `out`'s directory first.
+fn save_creating_dir(net: &GraspNet, out: &Path) -> anyhow::Result<()> {
     if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir)?;
     }
