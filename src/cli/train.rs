@@ -77,6 +77,10 @@ pub struct Options {
     /// Seed of initialisation, shuffling, augmentation and sampling.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
+    /// Weight of the occupancy loss L_o (the paper's 1; the other weights
+    /// stay the paper's: 10 affordance, 100 view, 10 grasp).
+    #[arg(long, default_value_t = 1.0)]
+    pub occupancy_weight: f64,
     /// Adam learning rate.
     #[arg(long, default_value_t = 1e-3)]
     pub lr: f64,

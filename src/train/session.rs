@@ -59,6 +59,14 @@ fn model_config(args: &Options) -> anyhow::Result<Config> {
     Ok(Config::preset(&args.preset)?.with_variant(variant))
 }
 
+/// The paper's loss weights with the occupancy weight from `args`.
+fn loss_weights(args: &Options) -> LossWeights {
+    LossWeights {
+        occupancy: args.occupancy_weight,
+        ..LossWeights::default()
+    }
+}
+
 /// What identifies a run: a resumed stretch must match it exactly.
 fn run_identity(args: &Options, config: &Config, set: &TrainSet) -> serde_json::Value {
     let data: Vec<serde_json::Value> = set
@@ -84,7 +92,7 @@ fn run_identity(args: &Options, config: &Config, set: &TrainSet) -> serde_json::
         "lr_decay": args.lr_decay,
         "max_queries": args.max_queries,
         "augment": !args.no_augment,
-        "loss_weights": LossWeights::default(),
+        "loss_weights": loss_weights(args),
     })
 }
 
@@ -130,6 +138,11 @@ pub fn run(args: &Options) -> anyhow::Result<()> {
         }
         return export(&args.run_dir.join(CHECKPOINT), out);
     }
+    anyhow::ensure!(
+        args.occupancy_weight.is_finite() && args.occupancy_weight >= 0.0,
+        "--occupancy-weight must be finite and ≥ 0, got {}",
+        args.occupancy_weight
+    );
     let config = model_config(args)?;
     let splits = args
         .data
@@ -167,7 +180,7 @@ pub fn run(args: &Options) -> anyhow::Result<()> {
             ..AdamParams::default()
         },
         lr_decay: args.lr_decay,
-        loss_weights: LossWeights::default(),
+        loss_weights: loss_weights(args),
         checkpoint: args.run_dir.join(CHECKPOINT),
         checkpoint_interval: Duration::from_secs_f64(args.checkpoint_minutes * 60.0),
         loss_log: args.run_dir.join("losses.csv"),
