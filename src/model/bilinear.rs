@@ -287,7 +287,9 @@ pub fn bilinear(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::model::testing::{assert_gradient_of, assert_same_values_and_gradients};
+    use crate::model::testing::{
+        assert_gradient_of, assert_same_values_and_gradients, random_tensor,
+    };
     use candle_core::{Device, Var};
     use rand::{Rng, SeedableRng};
 
@@ -362,9 +364,9 @@ mod tests {
 
     #[test]
     fn grouped_sampling_sums_consecutive_samples() -> Result<()> {
-        let dev = Device::Cpu;
-        let planes = Tensor::randn(0f64, 1.0, (4, 6, 5, 3), &dev)?;
-        let uv = Tensor::rand(-1f64, 1.0, (5, 6, 2), &dev)?;
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(54);
+        let planes = random_tensor(&mut rng, &[4, 6, 5, 3])?;
+        let uv = random_tensor(&mut rng, &[5, 6, 2])?;
         let plane_of: Arc<Vec<u32>> = Arc::new((0..30).map(|i| (i % 4) as u32).collect());
         let single = bilinear(&planes, &uv, &plane_of, 1, false)?;
         let grouped = bilinear(&planes, &uv, &plane_of, 3, false)?;

@@ -137,7 +137,7 @@ pub fn gather_add(x: &Tensor, t: &Tensor, idx: &Arc<Vec<u32>>, relu: bool) -> Re
 mod tests {
     use super::*;
     use crate::model::testing::{
-        assert_same_values_and_gradients, check_finite_differences, random_var,
+        assert_same_values_and_gradients, check_finite_differences, random_tensor, random_var,
     };
     use candle_core::Device;
     use rand::{Rng, SeedableRng};
@@ -170,7 +170,7 @@ mod tests {
         let x = random_var(&mut rng, &[n, c])?;
         let t = random_var(&mut rng, &[s, c])?;
         let idx: Arc<Vec<u32>> = Arc::new(vec![0, 2, 2, 1, 0, 2, 1]);
-        let g = Tensor::randn(0f64, 1.0, (n, c), &Device::Cpu)?;
+        let g = random_tensor(&mut rng, &[n, c])?;
         check_finite_differences(&[&x, &t], 1e-6, |a| {
             (gather_add(&a[0], &a[1], &idx, true)? * &g)?.sum_all()
         })

@@ -188,9 +188,8 @@ pub fn linear(x: &Tensor, w: &Tensor, b: &Tensor, relu: bool) -> Result<Tensor> 
 mod tests {
     use super::*;
     use crate::model::testing::{
-        assert_same_values_and_gradients, check_finite_differences, random_var,
+        assert_same_values_and_gradients, check_finite_differences, random_tensor, random_var,
     };
-    use candle_core::{Device, Var};
     use rand::SeedableRng;
 
     #[test]
@@ -219,11 +218,11 @@ mod tests {
 
     #[test]
     fn linear_gradient_matches_finite_differences() -> Result<()> {
-        let dev = Device::Cpu;
-        let x = Var::from_tensor(&Tensor::randn(0f64, 1.0, (6, 3), &dev)?)?;
-        let w = Var::from_tensor(&Tensor::randn(0f64, 1.0, (3, 4), &dev)?)?;
-        let b = Var::from_tensor(&Tensor::randn(0f64, 1.0, 4, &dev)?)?;
-        let g = Tensor::randn(0f64, 1.0, (6, 4), &dev)?;
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(53);
+        let x = random_var(&mut rng, &[6, 3])?;
+        let w = random_var(&mut rng, &[3, 4])?;
+        let b = random_var(&mut rng, &[4])?;
+        let g = random_tensor(&mut rng, &[6, 4])?;
         check_finite_differences(&[&x, &w, &b], 1e-6, |a| {
             (linear(&a[0], &a[1], &a[2], true)? * &g)?.sum_all()
         })?;

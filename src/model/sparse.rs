@@ -382,7 +382,7 @@ pub fn sparse_conv(x: &Tensor, w: &Tensor, map: &Arc<KernelMap>) -> Result<Tenso
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::model::testing::assert_gradient_of;
+    use crate::model::testing::{assert_gradient_of, random_tensor};
     use candle_core::{DType, Device, Var};
     use rand::{Rng, SeedableRng};
 
@@ -581,9 +581,8 @@ mod tests {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
         let (level, _) = unique_sites(&random_sites(&mut rng, 4, 0.2))?;
         let map = submanifold(&level, 3);
-        let dev = Device::Cpu;
-        let x = Tensor::randn(0f64, 1.0, (level.len(), 16), &dev)?;
-        let w = Tensor::randn(0f64, 1.0, (27, 16, 24), &dev)?;
+        let x = random_tensor(&mut rng, &[level.len(), 16])?;
+        let w = random_tensor(&mut rng, &[27, 16, 24])?;
         let y64 = sparse_conv(&x, &w, &map)?;
         let y32 = sparse_conv(&x.to_dtype(DType::F32)?, &w.to_dtype(DType::F32)?, &map)?;
         let diff = (y64 - y32.to_dtype(DType::F64)?)?

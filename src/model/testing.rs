@@ -3,12 +3,18 @@
 use candle_core::{Device, Result, Tensor, Var};
 use rand::{Rng, SeedableRng};
 
-/// An f64 variable of `shape`, uniform in [-1, 1).
-pub fn random_var(rng: &mut impl Rng, shape: &[usize]) -> Result<Var> {
+/// An f64 tensor of `shape`, uniform in [-1, 1): seeded, unlike candle's
+/// `Tensor::randn` on the CPU.
+pub fn random_tensor(rng: &mut impl Rng, shape: &[usize]) -> Result<Tensor> {
     let v: Vec<f64> = (0..shape.iter().product())
         .map(|_| rng.random_range(-1.0..1.0))
         .collect();
-    Var::from_tensor(&Tensor::from_vec(v, shape, &Device::Cpu)?)
+    Tensor::from_vec(v, shape, &Device::Cpu)
+}
+
+/// An f64 variable of `shape`, uniform in [-1, 1).
+pub fn random_var(rng: &mut impl Rng, shape: &[usize]) -> Result<Var> {
+    Var::from_tensor(&random_tensor(rng, shape)?)
 }
 
 /// Largest absolute element difference of two f64 tensors.
