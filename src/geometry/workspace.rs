@@ -4,8 +4,15 @@
 //! The crop follows GSNet's training crop (graspnet-spec §2.1): without a
 //! workspace from the caller, find the table plane (seeded RANSAC), take the
 //! box around the points above it in the table frame, enlarge it by 2 cm on
-//! every side and keep every point inside, table points included. Training
-//! and inference must crop the same way, so both call [`preprocess`].
+//! every side and keep every point inside, table points included.
+//!
+//! Training does not call [`preprocess`]: its clouds were cropped by the
+//! synthesizer with the true table frame and object ids
+//! (`synth::render::workspace_crop`), and it only samples them, with this
+//! module's [`sample_indices_with`]. Both crops keep every object point; their
+//! boxes are rotated against each other about the table normal (here the box
+//! axes follow the camera's x axis), so they differ in some table points
+//! (test `the_service_crop_keeps_every_object_point_training_saw`).
 //!
 //! Everything is deterministic for a given seed.
 

@@ -708,6 +708,47 @@ pub(crate) mod tests {
         let _ = std::fs::remove_dir_all(&dir);
     }
 
+    /// The stored cloud is the synthesizer's crop (true table frame, object
+    /// ids); the service crops the raw cloud with its fitted table plane and
+    /// box axes from the camera's x axis. Both keep every object point. They
+    /// differ in table points, since the two boxes are rotated against each
+    /// other about the table normal: on these toy scenes (two small objects)
+    /// about four fifths of the stored table points lie in the service's box.
+    #[test]
+    fn the_service_crop_keeps_every_object_point_training_saw() {
+        use crate::geometry::workspace::{CropMode, preprocess};
+        use crate::synth::scene::TABLE_ID;
+        let source = ToySource::new();
+        let manifest = Manifest {
+            views: 3,
+            intrinsics: crate::synth::render::benchmark_intrinsics(4),
+            ..toy_manifest()
+        };
+        let (mut table_points, mut table_kept) = (0usize, 0usize);
+        for index in 0..2 {
+            let record = generate_scene(&source, &manifest, index).unwrap();
+            for view in &record.views {
+                let ids: Vec<u16> = view.seg.iter().map(|&i| i as u16).collect();
+                let raw = depth_to_cloud(&manifest.intrinsics, &view.depth, &ids);
+                let stored = workspace_crop(&raw, &view.table_from_camera, CROP_MARGIN);
+                assert_eq!(stored, view.cloud);
+                let served = preprocess(&raw.points, CropMode::Table, 1000, 10, 0).unwrap();
+                let crop = served.crop.expect("the table plane is found");
+                for (p, &id) in stored.points.iter().zip(&stored.ids) {
+                    if id == TABLE_ID {
+                        table_points += 1;
+                        table_kept += crop.contains(p) as usize;
+                    } else {
+                        assert!(crop.contains(p), "object {id} point {p} cropped away");
+                    }
+                }
+            }
+        }
+        let table_fraction = table_kept as f64 / table_points as f64;
+        println!("stored table points in the service crop: {table_fraction:.3}");
+        assert!(table_fraction > 0.5, "{table_fraction}");
+    }
+
     #[test]
     fn resume_skips_finished_scenes_and_refuses_other_configs() {
         let source = ToySource::new();

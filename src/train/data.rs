@@ -5,9 +5,9 @@
 //! The stored cloud is already GSNet's workspace crop (object box + 2 cm,
 //! spec §2.1), so sampling is the only preprocessing left: N points without
 //! replacement, padded with random duplicates when fewer exist (spec §2.1
-//! step 3). The service's table-plane crop (`geometry::workspace`) selects
-//! the same box on such clouds, and the sampling is the service's own
-//! ([`sample_indices_with`]).
+//! step 3), with the service's own sampler ([`sample_indices_with`]). The
+//! service's table-plane crop (`geometry::workspace`) keeps every object
+//! point of such a crop but not every table point: see that module.
 //!
 //! Samples are built on the loader thread; the scene (exact shapes, labels
 //! and collision masks) travels with the sample because the seed targets can
