@@ -18,6 +18,7 @@ use std::time::Instant;
 use candle_core::{D, DType, Device, Tensor};
 use occugrasp::geometry::Point3;
 use occugrasp::grasp::views::{fibonacci_view, rotation_from_approach};
+use occugrasp::model::flops::ASSUMED_QUERIES_PER_POINT;
 use occugrasp::model::{Config, GraspNet, Mode, Variant, synthetic};
 
 fn median(v: &mut [f64]) -> f64 {
@@ -38,17 +39,20 @@ fn bench_inference(net: &GraspNet, cloud: &[Point3], runs: usize) -> anyhow::Res
     }
     let mut totals = Vec::with_capacity(runs);
     let mut stages: BTreeMap<usize, (&'static str, Vec<f64>)> = BTreeMap::new();
-    let mut queries = 0;
+    let (mut queries, mut queries_per_point) = (0, ASSUMED_QUERIES_PER_POINT);
     for _ in 0..runs {
         let t = Instant::now();
         let out = net.infer(&[cloud], 0)?;
         totals.push(t.elapsed().as_secs_f64() * 1e3);
         queries = out[0].occupancy.as_ref().map_or(0, |o| o.centres.len());
+        queries_per_point = out[0]
+            .queries_per_grasp_point()
+            .unwrap_or(ASSUMED_QUERIES_PER_POINT);
         for (i, (name, ms)) in out[0].stage_ms.iter().enumerate() {
             stages.entry(i).or_insert((name, Vec::new())).1.push(*ms);
         }
     }
-    let flops = net.flops_per_cloud(cloud.len());
+    let flops = net.flops_per_cloud(cloud.len(), queries_per_point);
     let med = median(&mut totals);
     let c = net.config();
     println!(

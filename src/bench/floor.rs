@@ -20,13 +20,8 @@ use candle_core::{Device, Tensor};
 use serde::Serialize;
 
 use crate::bench::stats::median;
+use crate::model::flops::NEIGHBOURS_3 as NEIGHBOURS;
 use crate::model::{Config, Variant};
-
-/// Active (input, output) pairs per site of a 3×3×3 convolution on surfaces
-/// (the figure the FLOP estimate uses).
-const NEIGHBOURS: f64 = 9.3;
-/// Query voxels per grasp point (as in the FLOP estimate).
-const QUERIES_PER_POINT: f64 = 14.0;
 
 /// One product `(m × k) · (k × n)` and the FLOPs of the model it stands for.
 #[derive(Clone, Debug, PartialEq, Serialize)]
@@ -64,8 +59,9 @@ impl Floor {
     }
 }
 
-/// The model's product shapes for one cloud of `n_points` (after sampling).
-pub fn model_shapes(cfg: &Config, n_points: usize) -> Vec<MatmulShape> {
+/// The model's product shapes for one cloud of `n_points` (after sampling),
+/// with `queries_per_point` query voxels per grasp point.
+pub fn model_shapes(cfg: &Config, n_points: usize, queries_per_point: f64) -> Vec<MatmulShape> {
     let mut shapes = Vec::new();
     let mut push = |what: String, m: f64, k: usize, n: usize, flops: f64| {
         let m = (m.round() as usize).max(1);
@@ -137,7 +133,7 @@ pub fn model_shapes(cfg: &Config, n_points: usize) -> Vec<MatmulShape> {
             pc,
             4.0 * conv(pc, pc),
         );
-        let q = QUERIES_PER_POINT * m;
+        let q = queries_per_point * m;
         let g = cfg.group_channels;
         let ct = cfg.triplane_channels;
         let groups = cfg.num_groups as f64;
@@ -235,9 +231,9 @@ mod tests {
     fn shapes_cover_most_of_the_estimate() {
         for variant in [Variant::Full, Variant::NoOccupancy] {
             let cfg = Config::cpu().with_variant(variant);
-            let shapes = model_shapes(&cfg, 20_000);
+            let shapes = model_shapes(&cfg, 20_000, 37.0);
             let covered: f64 = shapes.iter().map(|s| s.model_flops).sum();
-            let estimate = crate::model::flops::estimate(&cfg, 20_000);
+            let estimate = crate::model::flops::estimate(&cfg, 20_000, 37.0);
             // The shapes are the estimate's big products; the rest is small
             // (down/up convs, 1x1 heads, set abstraction).
             assert!(

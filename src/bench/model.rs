@@ -15,6 +15,7 @@ use crate::bench::process;
 use crate::bench::stats::{Summary, median};
 use crate::geometry::Point3;
 use crate::model::GraspNet;
+use crate::model::flops::ASSUMED_QUERIES_PER_POINT;
 
 /// One model measurement.
 #[derive(Clone, Debug, Serialize)]
@@ -26,7 +27,7 @@ pub struct ModelRun {
     /// Clouds per forward.
     pub batch: usize,
     /// Query voxels of the first cloud's local region (the FLOP estimate
-    /// assumes 14 per grasp point).
+    /// counts them).
     pub query_voxels: usize,
     /// Wall time of one forward, divided by `batch` (ms per cloud).
     pub model_ms: Summary,
@@ -66,23 +67,24 @@ pub fn run(
     net.infer(&clouds, 0)?;
     let mut per_cloud = Vec::with_capacity(runs);
     let mut stages: BTreeMap<usize, (&'static str, Vec<f64>)> = BTreeMap::new();
-    let (mut query_voxels, mut rss_mb) = (0, None);
+    let (mut query_voxels, mut queries_per_point, mut rss_mb) =
+        (0, ASSUMED_QUERIES_PER_POINT, None);
     for _ in 0..runs.max(1) {
         let started = Instant::now();
         let out = net.infer(&clouds, 0)?;
         per_cloud.push(started.elapsed().as_secs_f64() * 1e3 / clouds.len() as f64);
         rss_mb = process::rss_mb().map(|r| rss_mb.map_or(r, |m: f64| m.max(r)));
-        query_voxels = out
-            .first()
-            .and_then(|inf| inf.occupancy.as_ref())
-            .map_or(0, |o| o.centres.len());
         if let Some(first) = out.first() {
+            query_voxels = first.occupancy.as_ref().map_or(0, |o| o.centres.len());
+            queries_per_point = first
+                .queries_per_grasp_point()
+                .unwrap_or(ASSUMED_QUERIES_PER_POINT);
             for (i, (name, ms)) in first.stage_ms.iter().enumerate() {
                 stages.entry(i).or_insert((name, Vec::new())).1.push(*ms);
             }
         }
     }
-    let flops = net.flops_per_cloud(sampled.len());
+    let flops = net.flops_per_cloud(sampled.len(), queries_per_point);
     let floor_ms = floor.floor_ms(flops);
     let model_ms = Summary::of(&per_cloud);
     Ok(ModelRun {
@@ -123,7 +125,7 @@ mod tests {
         let cfg = Config::tiny();
         let net = GraspNet::new(cfg.clone(), 0).unwrap();
         let fl = floor::measure(
-            &floor::model_shapes(&cfg, 400),
+            &floor::model_shapes(&cfg, 400, ASSUMED_QUERIES_PER_POINT),
             std::time::Duration::from_millis(2),
         )
         .unwrap();

@@ -40,6 +40,7 @@ use crate::bench::process;
 use crate::bench::server::{self as bench_server, InProcess};
 use crate::bench::transport::{Client, HttpBody, Payload, Transport};
 use crate::geometry::Point3;
+use crate::model::flops::ASSUMED_QUERIES_PER_POINT;
 use crate::model::{Config, GraspNet, synthetic};
 use crate::service::config::Config as ServerConfig;
 
@@ -181,7 +182,9 @@ pub struct Soak {
 /// - `matmul_gflops`: FLOP-weighted candle f32 matmul rate on the model's
 ///   shapes (GFLOP/s); `matmul_gflops_1024`: a 1024³ product; `floor_shapes`.
 /// - `model_gflop_per_request`: the model's FLOP estimate for one request of
-///   `--sweep-points` points; `floor_ms`: those FLOPs at `matmul_gflops`.
+///   `--sweep-points` points, with the query voxels per grasp point measured
+///   on that cloud (`queries_per_grasp_point`); `floor_ms`: those FLOPs at
+///   `matmul_gflops`.
 /// - Headline (`--sweep-transport`, `--sweep-points`, concurrency 1,
 ///   batching on): `latency_ms_p50`, `latency_ms_p90`, `latency_ms_p99`,
 ///   `stage_ms` {stage: median ms}, `model_ms` (median sum of the model's
@@ -213,6 +216,7 @@ pub struct Report {
     pub matmul_gflops_1024: f64,
     pub floor_shapes: Vec<floor::MeasuredShape>,
     pub model_gflop_per_request: f64,
+    pub queries_per_grasp_point: f64,
     pub floor_ms: f64,
     pub latency_ms_p50: Option<f64>,
     pub latency_ms_p90: Option<f64>,
@@ -273,6 +277,21 @@ fn weights_file(args: &Args) -> Option<PathBuf> {
         (None, None) if shipped.is_file() => Some(shipped),
         _ => None,
     }
+}
+
+/// Query voxels per grasp point on the benchmark cloud of `points` points:
+/// the FLOP estimate's one count that depends on the weights.
+fn measured_queries_per_point(net: &GraspNet, points: usize) -> anyhow::Result<f64> {
+    let cloud = model_bench::sample(
+        &synthetic::table_scene(points, 0),
+        net.config().num_points,
+        0,
+    );
+    let out = net.infer(&[cloud.as_slice()], 0)?;
+    Ok(out
+        .first()
+        .and_then(|inf| inf.queries_per_grasp_point())
+        .unwrap_or(ASSUMED_QUERIES_PER_POINT))
 }
 
 /// The names of the model's stages (from a forward of a tiny network of the
@@ -674,12 +693,13 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         rayon::current_num_threads(),
         load_note()
     ));
+    let queries_per_point = measured_queries_per_point(&net, args.sweep_points)?;
     let floor: Floor = floor::measure(
-        &floor::model_shapes(&cfg, cfg.num_points),
+        &floor::model_shapes(&cfg, cfg.num_points, queries_per_point),
         Duration::from_millis(args.floor_ms),
     )
     .context("measuring the matmul floor")?;
-    let total_flops = net.flops_per_cloud(cfg.num_points);
+    let total_flops = net.flops_per_cloud(cfg.num_points, queries_per_point);
     table.say(&format!(
         "floor: candle f32 matmul {:.1} GFLOP/s on the model's shapes (FLOP-weighted), {:.1} GFLOP/s at 1024^3  [{}]",
         floor.matmul_gflops,
@@ -698,7 +718,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             100.0 * s.shape.model_flops / total_flops
         ));
     }
-    let sweep_flops = net.flops_per_cloud(args.sweep_points.min(cfg.num_points));
+    let sweep_flops = net.flops_per_cloud(args.sweep_points.min(cfg.num_points), queries_per_point);
     let floor_ms = floor.floor_ms(sweep_flops);
     let model_stages = model_stage_names(cfg.variant)?;
 
@@ -802,6 +822,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         matmul_gflops_1024: floor.matmul_gflops_1024,
         floor_shapes: floor.shapes.clone(),
         model_gflop_per_request: sweep_flops / 1e9,
+        queries_per_grasp_point: queries_per_point,
         floor_ms,
         latency_ms_p50: h_cell.map(|c| c.latency_ms.p50),
         latency_ms_p90: h_cell.map(|c| c.latency_ms.p90),
@@ -823,7 +844,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     if let Some((transport, points, cell)) = &headline {
         table.say(&format!(
             "headline: {} {} pts c=1: p50 {:.1} ms (p99 {:.1}); model {:.1} ms = {:.2}x the floor ({:.1} ms at {:.1} GFLOP/s for \
-             {:.3} GFLOP); stages: {}",
+             {:.3} GFLOP, {:.1} query voxels per grasp point); stages: {}",
             transport,
             points,
             cell.latency_ms.p50,
@@ -833,6 +854,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             floor_ms,
             floor.matmul_gflops,
             sweep_flops / 1e9,
+            queries_per_point,
             cell
                 .stage_ms
                 .iter()

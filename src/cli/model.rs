@@ -12,6 +12,7 @@ use std::time::Instant;
 
 use clap::Subcommand;
 
+use crate::model::flops::ASSUMED_QUERIES_PER_POINT;
 use crate::model::{Config, GraspNet, Variant, synthetic};
 
 /// Arguments of `occugrasp model`.
@@ -133,8 +134,8 @@ fn print_info(net: &GraspNet, points: usize) -> anyhow::Result<()> {
     println!("variant: {}", c.variant);
     println!("parameters: {}", net.parameter_count());
     println!(
-        "estimated forward GFLOP per {points}-point cloud: {:.2}",
-        net.flops_per_cloud(points) / 1e9
+        "estimated forward GFLOP per {points}-point cloud: {:.2} (assuming {ASSUMED_QUERIES_PER_POINT} query voxels per grasp point)",
+        net.flops_per_cloud(points, ASSUMED_QUERIES_PER_POINT) / 1e9
     );
     println!("config: {}", serde_json::to_string(c)?);
     Ok(())

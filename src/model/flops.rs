@@ -1,16 +1,20 @@
 //! An analytic FLOP estimate of one forward (2 FLOPs per multiply-add), for
 //! `occugrasp model info` and the benchmark's distance-to-floor figure. The
 //! data-dependent counts use the assumptions stated on
-//! [`super::GraspNet::flops_per_cloud`].
+//! [`super::GraspNet::flops_per_cloud`], except the query voxels per grasp
+//! point, which depend on the weights (where they put the grasp points: the
+//! more the local regions overlap, the fewer the voxels) and which the
+//! benchmark measures.
 
 use super::config::{Config, Variant};
 
 /// Active (input, output) pairs per site of a 3×3×3 submanifold convolution.
-const NEIGHBOURS_3: f64 = 9.3;
+pub const NEIGHBOURS_3: f64 = 9.3;
 /// Same for 5×5×5 (area grows with the square of the kernel on surfaces).
 const NEIGHBOURS_5: f64 = 9.3 * 25.0 / 9.0;
-/// Query voxels per grasp point.
-const QUERIES_PER_POINT: f64 = 14.0;
+/// Query voxels per grasp point where none was measured: the paper's ≈ 14K
+/// for 1024 grasp points. Trained weights here give ≈ 37, seeded ones ≈ 130.
+pub const ASSUMED_QUERIES_PER_POINT: f64 = 14.0;
 
 fn mlp(rows: f64, cin: usize, widths: &[usize]) -> f64 {
     let mut c = cin;
@@ -22,8 +26,9 @@ fn mlp(rows: f64, cin: usize, widths: &[usize]) -> f64 {
     f
 }
 
-/// Estimated forward FLOPs for one cloud of `n_points`.
-pub fn estimate(cfg: &Config, n_points: usize) -> f64 {
+/// Estimated forward FLOPs for one cloud of `n_points` with
+/// `queries_per_point` query voxels per grasp point (unused without occupancy).
+pub fn estimate(cfg: &Config, n_points: usize, queries_per_point: f64) -> f64 {
     let b = &cfg.backbone;
     let v0 = 0.75 * n_points as f64;
     let level = |l: i32| v0 / 4f64.powi(l);
@@ -80,7 +85,7 @@ pub fn estimate(cfg: &Config, n_points: usize) -> f64 {
             let conv =
                 |cin: usize, cout: usize, k: usize| 2.0 * planes * hw * (cin * cout * k * k) as f64;
             f += conv(cp + 1, pc, 3) + 4.0 * conv(pc, pc, 3) + conv(pc, ct, 1);
-            let q = QUERIES_PER_POINT * m;
+            let q = queries_per_point * m;
             let g = cfg.group_channels;
             f += 2.0 * q * planes * ct as f64 * 4.0; // bilinear taps
             f += mlp(q * cfg.num_groups as f64, 3 * ct, &[g, g]);

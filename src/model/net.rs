@@ -776,13 +776,15 @@ impl GraspNet {
         }
     }
 
-    /// Estimated forward FLOPs (multiply-adds × 2) for one cloud of `n_points`.
-    /// Assumptions (surfaces seen from one view): finest voxels ≈ 0.75 n at 5 mm,
-    /// ×¼ per stride level; 9.3 active neighbours per 3×3×3 site (measured on a
-    /// plane-plus-shells scene, candle-notes §5), 3.3× that for a 5×5×5 stem;
-    /// 14 query voxels per grasp point (the paper's ≈ 14K for 1024).
-    pub fn flops_per_cloud(&self, n_points: usize) -> f64 {
-        super::flops::estimate(&self.config, n_points)
+    /// Estimated forward FLOPs (multiply-adds × 2) for one cloud of `n_points`
+    /// with `queries_per_point` query voxels per grasp point (measured by
+    /// [`Inference::queries_per_grasp_point`], else
+    /// [`super::flops::ASSUMED_QUERIES_PER_POINT`]). Assumptions (surfaces seen
+    /// from one view): finest voxels ≈ 0.75 n at 5 mm, ×¼ per stride level; 9.3
+    /// active neighbours per 3×3×3 site (measured on a plane-plus-shells scene,
+    /// candle-notes §5), 3.3× that for a 5×5×5 stem.
+    pub fn flops_per_cloud(&self, n_points: usize, queries_per_point: f64) -> f64 {
+        super::flops::estimate(&self.config, n_points, queries_per_point)
     }
 }
 

@@ -15,6 +15,15 @@ pub struct Inference {
     pub stage_ms: Vec<(&'static str, f64)>,
 }
 
+impl Inference {
+    /// Query voxels per grasp point, the FLOP estimate's data-dependent count
+    /// (`None` without occupancy or grasps).
+    pub fn queries_per_grasp_point(&self) -> Option<f64> {
+        let occupancy = self.occupancy.as_ref()?;
+        (!self.grasps.is_empty()).then(|| occupancy.centres.len() as f64 / self.grasps.len() as f64)
+    }
+}
+
 /// Local occupancy inferred around the grasp points.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct Occupancy {
@@ -24,4 +33,35 @@ pub struct Occupancy {
     pub centres: Vec<Point3>,
     /// p(occupied) per centre, in [0, 1].
     pub probability: Vec<f32>,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn queries_per_grasp_point_counts_voxels_per_grasp() {
+        let occupancy = Occupancy {
+            voxel_size: 0.01,
+            centres: vec![Point3::origin(); 6],
+            probability: vec![0.5; 6],
+        };
+        let full = Inference {
+            grasps: vec![Grasp::default(); 4],
+            occupancy: Some(occupancy.clone()),
+            ..Inference::default()
+        };
+        assert_eq!(full.queries_per_grasp_point(), Some(1.5));
+        let ablation = Inference {
+            occupancy: None,
+            ..full.clone()
+        };
+        assert_eq!(ablation.queries_per_grasp_point(), None);
+        let empty = Inference {
+            grasps: Vec::new(),
+            occupancy: Some(occupancy),
+            ..Inference::default()
+        };
+        assert_eq!(empty.queries_per_grasp_point(), None);
+    }
 }
