@@ -34,20 +34,20 @@ fn env_or<T: std::str::FromStr>(name: &str, default: T) -> T {
 }
 
 fn bench_inference(net: &GraspNet, cloud: &[Point3], runs: usize) -> anyhow::Result<()> {
-    for _ in 0..2 {
-        net.infer(&[cloud], 0)?;
-    }
+    // Two warm-up forwards; they are seeded, so the second's query voxels are
+    // every run's.
+    net.infer(&[cloud], 0)?;
+    let warm_up = net.infer(&[cloud], 0)?;
+    let queries = warm_up[0].occupancy.as_ref().map_or(0, |o| o.centres.len());
+    let queries_per_point = warm_up[0]
+        .queries_per_grasp_point()
+        .unwrap_or(ASSUMED_QUERIES_PER_POINT);
     let mut totals = Vec::with_capacity(runs);
     let mut stages: BTreeMap<usize, (&'static str, Vec<f64>)> = BTreeMap::new();
-    let (mut queries, mut queries_per_point) = (0, ASSUMED_QUERIES_PER_POINT);
     for _ in 0..runs {
         let t = Instant::now();
         let out = net.infer(&[cloud], 0)?;
         totals.push(t.elapsed().as_secs_f64() * 1e3);
-        queries = out[0].occupancy.as_ref().map_or(0, |o| o.centres.len());
-        queries_per_point = out[0]
-            .queries_per_grasp_point()
-            .unwrap_or(ASSUMED_QUERIES_PER_POINT);
         for (i, (name, ms)) in out[0].stage_ms.iter().enumerate() {
             stages.entry(i).or_insert((name, Vec::new())).1.push(*ms);
         }

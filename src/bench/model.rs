@@ -64,21 +64,24 @@ pub fn run(
 ) -> anyhow::Result<ModelRun> {
     let sampled = sample(cloud, net.config().num_points, 0);
     let clouds: Vec<&[Point3]> = vec![sampled.as_slice(); batch.max(1)];
-    net.infer(&clouds, 0)?;
+    // The forwards are seeded, so the warm-up's query voxels are every run's.
+    let warm_up = net.infer(&clouds, 0)?;
+    let first = warm_up.first();
+    let query_voxels = first
+        .and_then(|inf| inf.occupancy.as_ref())
+        .map_or(0, |o| o.centres.len());
+    let queries_per_point = first
+        .and_then(|inf| inf.queries_per_grasp_point())
+        .unwrap_or(ASSUMED_QUERIES_PER_POINT);
     let mut per_cloud = Vec::with_capacity(runs);
     let mut stages: BTreeMap<usize, (&'static str, Vec<f64>)> = BTreeMap::new();
-    let (mut query_voxels, mut queries_per_point, mut rss_mb) =
-        (0, ASSUMED_QUERIES_PER_POINT, None);
+    let mut rss_mb = None;
     for _ in 0..runs.max(1) {
         let started = Instant::now();
         let out = net.infer(&clouds, 0)?;
         per_cloud.push(started.elapsed().as_secs_f64() * 1e3 / clouds.len() as f64);
         rss_mb = process::rss_mb().map(|r| rss_mb.map_or(r, |m: f64| m.max(r)));
         if let Some(first) = out.first() {
-            query_voxels = first.occupancy.as_ref().map_or(0, |o| o.centres.len());
-            queries_per_point = first
-                .queries_per_grasp_point()
-                .unwrap_or(ASSUMED_QUERIES_PER_POINT);
             for (i, (name, ms)) in first.stage_ms.iter().enumerate() {
                 stages.entry(i).or_insert((name, Vec::new())).1.push(*ms);
             }
