@@ -141,20 +141,35 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         } else {
             let views: usize = results.iter().map(|r| r.ap.views()).sum();
             let mut all = crate::eval::ap::ApAccumulator::default();
-            results.iter().for_each(|r| all.merge(&r.ap));
+            let mut outcomes = crate::eval::view::OutcomeCounts::default();
+            for r in &results {
+                all.merge(&r.ap);
+                outcomes.merge(&r.outcomes);
+            }
             serde_json::json!({
                 "views": views,
                 "ap": all.ap(),
                 "ap_0.8": all.ap_at(0.8),
                 "ap_0.4": all.ap_at(0.4),
+                "outcomes": outcomes.to_json(),
                 "splits": splits,
             })
         };
         println!("{out}");
     } else {
         println!(
-            "{:<8} {:>6} {:>7} {:>7} {:>7}  {:>6} {:>6} {:>8}  {:>10}",
-            "split", "views", "AP", "AP0.8", "AP0.4", "IoU", "F1", "IoU(all)", "score s/view"
+            "{:<8} {:>6} {:>7} {:>7} {:>7}  {:>6} {:>6} {:>8}  {:>6} {:>6}  {:>10}",
+            "split",
+            "views",
+            "AP",
+            "AP0.8",
+            "AP0.4",
+            "IoU",
+            "F1",
+            "IoU(all)",
+            "holds",
+            "hits",
+            "score s/view"
         );
         for r in &results {
             let (iou, f1, all) = if r.occupancy_views > 0 {
@@ -167,7 +182,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 ("-".into(), "-".into(), "-".into())
             };
             println!(
-                "{:<8} {:>6} {:>7.2} {:>7.2} {:>7.2}  {:>6} {:>6} {:>8}  {:>10.3}",
+                "{:<8} {:>6} {:>7.2} {:>7.2} {:>7.2}  {:>6} {:>6} {:>8}  {:>6.3} {:>6.3}  {:>10.3}",
                 r.split,
                 r.ap.views(),
                 r.ap.ap(),
@@ -176,6 +191,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 iou,
                 f1,
                 all,
+                r.outcomes.share(r.outcomes.holds),
+                r.outcomes.share(r.outcomes.hits()),
                 r.scoring_s / r.ap.views().max(1) as f64
             );
         }

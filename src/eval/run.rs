@@ -3,7 +3,7 @@
 use crate::eval::ap::ApAccumulator;
 use crate::eval::occupancy::OccupancyCounts;
 use crate::eval::planners::{GraspSource, ViewInput};
-use crate::eval::view::ViewJudge;
+use crate::eval::view::{OutcomeCounts, ViewJudge};
 use crate::geometry::Point3;
 use crate::synth::collide::SceneCollider;
 use crate::synth::dataset::{ObjectSource, load_scene, load_view, read_manifest};
@@ -25,6 +25,8 @@ pub struct SplitResult {
     pub scoring_s: f64,
     /// Grasps handed to the scorer.
     pub grasps: usize,
+    /// Outcomes of the ranked grasps (the first 50 of each view).
+    pub outcomes: OutcomeCounts,
 }
 
 impl SplitResult {
@@ -38,6 +40,8 @@ impl SplitResult {
             "ap_0.4": self.ap.ap_at(0.4),
             "scoring_s_per_view": self.scoring_s / self.ap.views().max(1) as f64,
             "grasps_per_view": self.grasps as f64 / self.ap.views().max(1) as f64,
+            "ranked_per_view": self.outcomes.total() as f64 / self.ap.views().max(1) as f64,
+            "outcomes": self.outcomes.to_json(),
         });
         if self.occupancy_views > 0 {
             v["iou"] = self.occupancy.iou().into();
@@ -94,6 +98,7 @@ pub fn evaluate_dataset(
             };
             let score = judge.score(&inference.grasps);
             result.ap.add(&score.precision);
+            result.outcomes.merge(&score.outcomes);
             result.grasps += inference.grasps.len();
             if let Some(occupancy) = &inference.occupancy {
                 for (c, &p) in occupancy.centres.iter().zip(&occupancy.probability) {
@@ -133,6 +138,8 @@ mod tests {
         let r = evaluate_dataset(&dir, &source, &mut oracle, 10, &|| {}).unwrap();
         assert_eq!(r.ap.views(), 1);
         assert_eq!(r.occupancy_views, 0);
+        assert!(r.outcomes.total() > 0 && r.outcomes.total() <= 50);
+        assert!(r.outcomes.holds > 0, "the oracle's label grasps hold");
         let mut random = RandomPlanner { count: 64, seed: 0 };
         let rr = evaluate_dataset(&dir, &source, &mut random, 10, &|| {}).unwrap();
         assert!(rr.ap.ap() <= r.ap.ap());

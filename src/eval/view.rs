@@ -9,6 +9,9 @@
 //!    axis at the fingertip line and take the smallest μ ∈ {0.2, …, 1.2} whose
 //!    friction cone holds both contact normals (−1 if none);
 //! 6. precision@k (denominator k) for k = 1..50 and each μ.
+//!
+//! Each ranked grasp's [`Outcome`] says which of these tests it failed, so an
+//! eval can tell grasps that hit the scene from grasps that slip.
 
 use crate::eval::ap::{FAILED, FRICTION_STEPS, TOP_K, select_ranked, view_precision};
 use crate::geometry::{Isometry3, Point3};
@@ -19,6 +22,88 @@ use crate::synth::contact::{close_jaws, eval_quality};
 use crate::synth::objects::ObjectModel;
 use crate::synth::scene::Scene;
 
+/// What happened to one ranked grasp, in the order the tests run.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Outcome {
+    /// The gripper reaches below the table plane.
+    HitsTable,
+    /// The gripper meets an object other than the grasped one.
+    HitsClutter,
+    /// The gripper meets only the grasped object (jaws too narrow or too deep).
+    HitsTarget,
+    /// Too few object points between the jaws.
+    Empty,
+    /// A jaw starts inside the object, or closes on nothing.
+    NoContact,
+    /// The contacts are not force closure at μ = 1.2.
+    Slips,
+    /// Force closure at some μ ≤ 1.2 (the grasp's quality).
+    Holds,
+}
+
+/// Ranked grasps counted by [`Outcome`].
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct OutcomeCounts {
+    pub hits_table: usize,
+    pub hits_clutter: usize,
+    pub hits_target: usize,
+    pub empty: usize,
+    pub no_contact: usize,
+    pub slips: usize,
+    pub holds: usize,
+}
+
+impl OutcomeCounts {
+    pub fn add(&mut self, outcome: Outcome) {
+        match outcome {
+            Outcome::HitsTable => self.hits_table += 1,
+            Outcome::HitsClutter => self.hits_clutter += 1,
+            Outcome::HitsTarget => self.hits_target += 1,
+            Outcome::Empty => self.empty += 1,
+            Outcome::NoContact => self.no_contact += 1,
+            Outcome::Slips => self.slips += 1,
+            Outcome::Holds => self.holds += 1,
+        }
+    }
+
+    pub fn merge(&mut self, other: &Self) {
+        self.hits_table += other.hits_table;
+        self.hits_clutter += other.hits_clutter;
+        self.hits_target += other.hits_target;
+        self.empty += other.empty;
+        self.no_contact += other.no_contact;
+        self.slips += other.slips;
+        self.holds += other.holds;
+    }
+
+    /// Grasps that met the table or an object.
+    pub fn hits(&self) -> usize {
+        self.hits_table + self.hits_clutter + self.hits_target
+    }
+
+    pub fn total(&self) -> usize {
+        self.hits() + self.empty + self.no_contact + self.slips + self.holds
+    }
+
+    /// `count`'s share of the counted grasps (0 when none were counted).
+    pub fn share(&self, count: usize) -> f64 {
+        count as f64 / self.total().max(1) as f64
+    }
+
+    /// Each outcome's share of the counted grasps.
+    pub fn to_json(&self) -> serde_json::Value {
+        serde_json::json!({
+            "hits_table": self.share(self.hits_table),
+            "hits_clutter": self.share(self.hits_clutter),
+            "hits_target": self.share(self.hits_target),
+            "empty": self.share(self.empty),
+            "no_contact": self.share(self.no_contact),
+            "slips": self.share(self.slips),
+            "holds": self.share(self.holds),
+        })
+    }
+}
+
 /// The result of scoring one view.
 #[derive(Clone, Debug)]
 pub struct ViewScore {
@@ -28,6 +113,8 @@ pub struct ViewScore {
     pub ranked: Vec<Grasp>,
     /// Quality of each ranked grasp (μ, or −1).
     pub qualities: Vec<f32>,
+    /// Outcomes of the ranked grasps that precision counts (the first 50).
+    pub outcomes: OutcomeCounts,
 }
 
 /// One view of a scene prepared for scoring.
@@ -60,21 +147,45 @@ impl ViewJudge<'_> {
 
     /// Quality of one grasp against object `object_id` (spec §5 steps 5–6).
     pub fn quality(&self, grasp: &Grasp, object_id: u16) -> f32 {
+        self.judge(grasp, object_id).1
+    }
+
+    /// The outcome and quality (μ, or −1) of one grasp against `object_id`.
+    pub fn judge(&self, grasp: &Grasp, object_id: u16) -> (Outcome, f32) {
         let gripper = self.gripper_pose(grasp);
-        if self.collider.collides(&gripper, None) || self.collider.is_empty(&gripper) {
-            return FAILED;
+        if SceneCollider::hits_table(&gripper) {
+            return (Outcome::HitsTable, FAILED);
         }
-        let Some(object) = self.scene.objects.iter().find(|o| o.id == object_id) else {
-            return FAILED;
+        let boxes = gripper.part_boxes();
+        if self
+            .collider
+            .collides_with_objects(&gripper, &boxes, Some(object_id))
+        {
+            return (Outcome::HitsClutter, FAILED);
+        }
+        if self.collider.collides_with_objects(&gripper, &boxes, None) {
+            return (Outcome::HitsTarget, FAILED);
+        }
+        if self.collider.is_empty(&gripper) {
+            return (Outcome::Empty, FAILED);
+        }
+        let object = self.scene.objects.iter().find(|o| o.id == object_id);
+        let Some((object, model)) =
+            object.and_then(|o| self.models.get(o.library_index).map(|m| (o, m)))
+        else {
+            return (Outcome::NoContact, FAILED);
         };
         let object_from_table = object.table_from_object.inverse();
         let tip = gripper.translation + gripper.rotation.column(0) * gripper.depth;
         let centre = object_from_table * Point3::from(tip);
         let axis = object_from_table.rotation * gripper.rotation.column(1).into_owned();
-        let Some(model) = self.models.get(object.library_index) else {
-            return FAILED;
+        let Some(contacts) = close_jaws(model.exact(), &centre, &axis, gripper.width) else {
+            return (Outcome::NoContact, FAILED);
         };
-        eval_quality(close_jaws(model.exact(), &centre, &axis, gripper.width).as_ref())
+        match eval_quality(Some(&contacts)) {
+            q if q > 0.0 => (Outcome::Holds, q),
+            q => (Outcome::Slips, q),
+        }
     }
 
     /// Scores a view's grasps (camera frame, any order).
@@ -107,14 +218,21 @@ impl ViewJudge<'_> {
                 ..kept[i]
             })
             .collect();
-        let qualities: Vec<f32> = ranked
+        let judged: Vec<(Outcome, f32)> = ranked
             .iter()
-            .map(|g| self.quality(g, g.object_id as u16))
+            .map(|g| self.judge(g, g.object_id as u16))
             .collect();
+        let mut outcomes = OutcomeCounts::default();
+        judged
+            .iter()
+            .take(TOP_K)
+            .for_each(|&(outcome, _)| outcomes.add(outcome));
+        let qualities: Vec<f32> = judged.iter().map(|&(_, q)| q).collect();
         ViewScore {
             precision: view_precision(&qualities),
             ranked,
             qualities,
+            outcomes,
         }
     }
 }
@@ -193,6 +311,30 @@ mod tests {
         assert_eq!(judge.quality(&top_grasp(0.1, 0.0, 0.03, 1.0), 2), FAILED);
         // Over empty table: empty grasp.
         assert_eq!(judge.quality(&top_grasp(0.0, 0.0, 0.06, 1.0), 1), FAILED);
+        // The outcomes say which test each failure failed.
+        let outcome = |g: &Grasp, id| judge.judge(g, id).0;
+        assert_eq!(outcome(&top_grasp(0.1, 0.0, 0.06, 1.0), 2), Outcome::Holds);
+        assert_eq!(
+            outcome(&top_grasp(0.1, 0.0, 0.03, 1.0), 2),
+            Outcome::HitsTarget
+        );
+        assert_eq!(outcome(&top_grasp(0.0, 0.0, 0.06, 1.0), 1), Outcome::Empty);
+        // Cube 2's too-narrow grasp, said to be on cube 1: cube 2 is clutter.
+        assert_eq!(
+            outcome(&top_grasp(0.1, 0.0, 0.03, 1.0), 1),
+            Outcome::HitsClutter
+        );
+        // The same empty grasp lowered 3.5 cm: its fingertips go below the table.
+        let low = Grasp {
+            translation: (camera().inverse() * Point3::new(0.0, 0.0, 0.005)).coords,
+            ..top_grasp(0.0, 0.0, 0.06, 1.0)
+        };
+        assert_eq!(outcome(&low, 1), Outcome::HitsTable);
+        // Assigned to an object the scene does not have: nothing to close on.
+        assert_eq!(
+            outcome(&top_grasp(0.1, 0.0, 0.06, 1.0), 9),
+            Outcome::NoContact
+        );
     }
 
     #[test]
@@ -215,6 +357,13 @@ mod tests {
         let score = judge.score(&grasps);
         assert_eq!(score.ranked.len(), 3);
         assert_eq!(score.qualities, vec![0.2, 0.6, FAILED]);
+        let expected = OutcomeCounts {
+            holds: 2,
+            hits_target: 1,
+            ..Default::default()
+        };
+        assert_eq!(score.outcomes, expected);
+        assert_eq!(score.outcomes.to_json()["hits_target"], 1.0 / 3.0);
         assert_eq!(
             score.ranked.iter().map(|g| g.object_id).collect::<Vec<_>>(),
             vec![2, 1, 1]

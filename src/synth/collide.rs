@@ -152,9 +152,16 @@ impl SceneCollider {
     /// Whether the gripper's fingers or palm meet the table or any object
     /// other than `skip` (pass `None` to test every object).
     pub fn collides(&self, gripper: &GripperPose, skip: Option<u16>) -> bool {
-        let boxes = gripper.part_boxes();
-        boxes.iter().any(|(pose, half)| box_hits_table(pose, half))
-            || self.collides_with_objects(gripper, &boxes, skip)
+        Self::hits_table(gripper)
+            || self.collides_with_objects(gripper, &gripper.part_boxes(), skip)
+    }
+
+    /// Whether the gripper's fingers or palm reach below the table plane.
+    pub fn hits_table(gripper: &GripperPose) -> bool {
+        gripper
+            .part_boxes()
+            .iter()
+            .any(|(pose, half)| box_hits_table(pose, half))
     }
 
     /// Whether the gripper's fingers or palm meet an object other than `skip`
