@@ -47,6 +47,10 @@ pub struct Args {
     /// paper's CD). Both checks also drop grasps under the table.
     #[arg(long, value_enum, default_value = "none")]
     pub collision_check: CollisionCheck,
+    /// Open every model grasp this much wider (m) before the collision check
+    /// and scoring (a diagnostic; the service returns the model's widths).
+    #[arg(long, default_value_t = 0.0)]
+    pub width_margin: f32,
     /// Most views scored per split.
     #[arg(long, default_value_t = usize::MAX)]
     pub views: usize,
@@ -75,6 +79,15 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     anyhow::ensure!(
         args.collision_check == CollisionCheck::None || args.planner == PlannerArg::Model,
         "--collision-check applies to --planner model only"
+    );
+    anyhow::ensure!(
+        args.width_margin == 0.0 || args.planner == PlannerArg::Model,
+        "--width-margin applies to --planner model only"
+    );
+    anyhow::ensure!(
+        (0.0..=crate::grasp::MAX_WIDTH).contains(&args.width_margin),
+        "--width-margin must lie in [0, {}] m",
+        crate::grasp::MAX_WIDTH
     );
     let net = match (args.planner, &args.weights) {
         (PlannerArg::Model, Some(path)) => Some(crate::model::net::GraspNet::load(path)?),
@@ -115,6 +128,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                     net,
                     seed: args.seed,
                     collision: args.collision_check,
+                    width_margin: args.width_margin,
                 })
             }
         };

@@ -253,7 +253,9 @@ pub fn table_in_camera(table_from_camera: &Isometry3) -> TablePlane {
 /// full variant, the occupancy of its query voxels (scored as IoU / F1).
 /// With a [`CollisionCheck`], grasps that collide with the view's whole
 /// observed cloud (and the predicted occupancy) or dip under the known table
-/// plane are dropped, through the planner's own filter.
+/// plane are dropped, through the planner's own filter. A `width_margin`
+/// opens every grasp wider before the check (a diagnostic: how many of the
+/// model's grasps fail only by closing too narrow).
 pub struct ModelPlanner<'a> {
     /// The loaded network.
     pub net: &'a crate::model::net::GraspNet,
@@ -261,6 +263,15 @@ pub struct ModelPlanner<'a> {
     pub seed: u64,
     /// Collision check before scoring.
     pub collision: CollisionCheck,
+    /// Added to every grasp's width (m), capped at the gripper's maximum.
+    pub width_margin: f32,
+}
+
+/// Opens every grasp by `margin` (m), up to [`MAX_WIDTH`].
+pub fn widen(grasps: &mut [Grasp], margin: f32) {
+    for g in grasps {
+        g.width = (g.width + margin).clamp(0.0, MAX_WIDTH);
+    }
 }
 
 impl GraspSource for ModelPlanner<'_> {
@@ -286,6 +297,7 @@ impl GraspSource for ModelPlanner<'_> {
             .infer(&[&sampled], seed)?
             .pop()
             .ok_or_else(|| anyhow::anyhow!("the model returned no result"))?;
+        widen(&mut inference.grasps, self.width_margin);
         let occupancy = match (self.collision, &inference.occupancy) {
             (CollisionCheck::None, _) => return Ok(inference),
             (CollisionCheck::Observed, _) => None,
@@ -305,6 +317,25 @@ impl GraspSource for ModelPlanner<'_> {
 mod tests {
     use super::*;
     use crate::geometry::UnitQuaternion;
+
+    #[test]
+    fn widening_adds_the_margin_up_to_the_maximum_width() {
+        let grasp = |width| Grasp {
+            score: 1.0,
+            width,
+            height: GRASP_HEIGHT,
+            depth: 0.02,
+            rotation: crate::geometry::Matrix3::identity(),
+            translation: Vector3::zeros(),
+            object_id: -1,
+        };
+        let mut grasps = vec![grasp(0.03), grasp(MAX_WIDTH - 0.005)];
+        widen(&mut grasps, 0.01);
+        assert!((grasps[0].width - 0.04).abs() < 1e-7);
+        assert_eq!(grasps[1].width, MAX_WIDTH);
+        widen(&mut grasps, 0.0);
+        assert!((grasps[0].width - 0.04).abs() < 1e-7);
+    }
 
     #[test]
     fn the_table_plane_in_camera_measures_height_above_the_table() {

@@ -149,6 +149,7 @@ mod tests {
             net: &net,
             seed: 0,
             collision: CollisionCheck::None,
+            width_margin: 0.0,
         };
         let m = evaluate_dataset(&dir, &source, &mut model, 10, &|| {}).unwrap();
         assert_eq!(m.ap.views(), 1);

@@ -34,6 +34,7 @@ pub fn validate(net: &GraspNet, split: &SplitData, views: usize) -> anyhow::Resu
         net,
         seed: 0,
         collision: CollisionCheck::None,
+        width_margin: 0.0,
     };
     let r = evaluate_dataset(
         &split.dir,
