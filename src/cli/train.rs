@@ -28,6 +28,10 @@ pub struct Options {
     /// (snapshots of one run, one config) instead of the checkpoint.
     #[arg(long, value_name = "WEIGHTS", num_args = 1.., requires = "export")]
     pub average: Vec<PathBuf>,
+    /// With `--export`: write the checkpoint's moving average of the weights
+    /// (kept by `--ema-decay`) instead of its weights.
+    #[arg(long, requires = "export", conflicts_with = "average")]
+    pub ema: bool,
     /// Only print the AP of this weight file on the fixed seeded scene of the
     /// shipped-weights test (2 views), then exit.
     #[arg(long, value_name = "WEIGHTS")]
@@ -87,6 +91,13 @@ pub struct Options {
     /// Learning-rate decay per epoch (lr · decay^epoch).
     #[arg(long, default_value_t = 0.95)]
     pub lr_decay: f64,
+    /// Keep an exponential moving average of the weights with this decay
+    /// (e.g. 0.999: about the last 1,000 steps) in the checkpoint; export it
+    /// with `--export --ema`. Give it on every stretch: a stretch without it
+    /// drops the average. Resuming a checkpoint without one starts it at the
+    /// current weights.
+    #[arg(long, value_name = "DECAY")]
+    pub ema_decay: Option<f64>,
     /// Minutes between checkpoints.
     #[arg(long, default_value_t = 10.0)]
     pub checkpoint_minutes: f64,

@@ -5,6 +5,8 @@
 //! - `param.<name>`: every model parameter (f32, batch-norm running
 //!   statistics included), named as the model names them;
 //! - `adam.m.<name>`, `adam.v.<name>`: the optimizer moments (f32);
+//! - `ema.<name>`: the moving average of every parameter (f32), when the run
+//!   keeps one ([`super::ema`]);
 //! - `meta`: a u8 tensor holding [`CheckpointMeta`] as JSON (step, epoch,
 //!   RNG state, optimizer step counts, run settings, wall time).
 //!
@@ -21,12 +23,14 @@ use candle_core::{DType, Device, Tensor, Var};
 use rand_chacha::ChaCha8Rng;
 
 use super::adam::{Adam, Moments};
+use super::ema::Ema;
 
 /// Format tag stored in the metadata.
 pub const FORMAT: &str = "occugrasp-checkpoint/1";
 const PARAM: &str = "param.";
 const MOMENT_M: &str = "adam.m.";
 const MOMENT_V: &str = "adam.v.";
+const EMA: &str = "ema.";
 const META: &str = "meta";
 
 /// The exact position of a ChaCha8 stream (seed, stream id, word offset).
@@ -90,13 +94,16 @@ pub struct Checkpoint {
     pub meta: CheckpointMeta,
     pub params: BTreeMap<String, Tensor>,
     pub moments: BTreeMap<String, Moments>,
+    /// The moving average of the weights (empty when the run kept none).
+    pub ema: BTreeMap<String, Tensor>,
 }
 
-/// Writes a checkpoint of `vars` and `adam` atomically to `path`.
+/// Writes a checkpoint of `vars`, `adam` and `ema` atomically to `path`.
 pub fn save(
     path: &Path,
     vars: &BTreeMap<String, Var>,
     adam: &Adam,
+    ema: Option<&Ema>,
     meta: &CheckpointMeta,
 ) -> anyhow::Result<()> {
     let mut tensors: HashMap<String, Tensor> = HashMap::new();
@@ -119,6 +126,9 @@ pub fn save(
             format!("{MOMENT_V}{name}"),
             Tensor::from_slice(&moments.v, &shape, &Device::Cpu)?,
         );
+    }
+    for (name, average) in ema.map(Ema::weights).into_iter().flatten() {
+        tensors.insert(format!("{EMA}{name}"), average.clone());
     }
     let json = serde_json::to_vec(meta)?;
     let len = json.len();
@@ -170,6 +180,7 @@ pub fn load(path: &Path) -> anyhow::Result<Checkpoint> {
     let mut params = BTreeMap::new();
     let mut m = BTreeMap::new();
     let mut v = BTreeMap::new();
+    let mut ema = BTreeMap::new();
     for (key, tensor) in tensors {
         if let Some(name) = key.strip_prefix(PARAM) {
             params.insert(name.to_string(), tensor);
@@ -177,6 +188,8 @@ pub fn load(path: &Path) -> anyhow::Result<Checkpoint> {
             m.insert(name.to_string(), tensor.flatten_all()?.to_vec1::<f32>()?);
         } else if let Some(name) = key.strip_prefix(MOMENT_V) {
             v.insert(name.to_string(), tensor.flatten_all()?.to_vec1::<f32>()?);
+        } else if let Some(name) = key.strip_prefix(EMA) {
+            ema.insert(name.to_string(), tensor);
         }
     }
     let mut moments = BTreeMap::new();
@@ -194,6 +207,7 @@ pub fn load(path: &Path) -> anyhow::Result<Checkpoint> {
         meta,
         params,
         moments,
+        ema,
     })
 }
 
@@ -291,7 +305,9 @@ mod tests {
         };
         let dir = temp_dir("roundtrip");
         let path = dir.join("last.safetensors");
-        save(&path, &vars, &adam, &meta).unwrap();
+        let mut ema = Ema::new(&vars, 0.5).unwrap();
+        ema.update(&vars).unwrap();
+        save(&path, &vars, &adam, Some(&ema), &meta).unwrap();
         assert!(!dir.join("last.safetensors.tmp").exists());
 
         let loaded = load(&path).unwrap();
@@ -314,6 +330,20 @@ mod tests {
             );
         }
         assert_eq!(&loaded.moments, adam.state());
+        assert_eq!(loaded.ema.len(), vars.len());
+        for (name, average) in ema.weights() {
+            assert_eq!(
+                loaded.ema[name]
+                    .flatten_all()
+                    .unwrap()
+                    .to_vec1::<f32>()
+                    .unwrap(),
+                average.flatten_all().unwrap().to_vec1::<f32>().unwrap()
+            );
+        }
+        // Without an average, none is stored.
+        save(&path, &vars, &adam, None, &meta).unwrap();
+        assert!(load(&path).unwrap().ema.is_empty());
         std::fs::remove_dir_all(dir).unwrap();
     }
 

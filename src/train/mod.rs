@@ -7,6 +7,7 @@
 //! - [`augment`]: mirror + rotation about camera x, with the label mappings.
 //! - [`loader`]: per-epoch shuffling and the prefetching loader thread.
 //! - [`checkpoint`]: weights + moments + step + RNG in one atomic file.
+//! - [`ema`]: the moving average of the weights, the model to ship.
 //! - [`log`]: resumable CSV logs; [`plot`] and [`curves`]: the loss-curve PNG.
 //! - [`data`]: training views from the benchmark files; [`objective`]: the
 //!   network's loss on one view (targets assembled between the two stages).
@@ -18,6 +19,7 @@ pub mod augment;
 pub mod checkpoint;
 pub mod curves;
 pub mod data;
+pub mod ema;
 pub mod loader;
 pub mod log;
 pub mod loss;

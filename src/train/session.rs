@@ -137,7 +137,7 @@ pub fn run(args: &Options) -> anyhow::Result<()> {
         if !args.average.is_empty() {
             return export_average(&args.average, out);
         }
-        return export(&args.run_dir.join(CHECKPOINT), out);
+        return export(&args.run_dir.join(CHECKPOINT), out, args.ema);
     }
     anyhow::ensure!(
         args.occupancy_weight.is_finite() && args.occupancy_weight >= 0.0,
@@ -190,6 +190,7 @@ pub fn run(args: &Options) -> anyhow::Result<()> {
         prefetch: args.prefetch,
         progress_bar: !args.no_progress,
         run: identity.clone(),
+        ema_decay: args.ema_decay,
     };
     let loader_set = set.clone();
     let augment = !args.no_augment;
@@ -251,10 +252,16 @@ pub fn export_average(inputs: &[PathBuf], out: &Path) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// Writes the checkpoint's weights as an f16 weight file (the model loader
-/// converts back to f32), with the config in its header.
-pub fn export(checkpoint: &Path, out: &Path) -> anyhow::Result<()> {
+/// Writes the checkpoint's weights, or with `ema` their moving average, as an
+/// f16 weight file (the model loader converts back to f32), with the config
+/// in its header.
+pub fn export(checkpoint: &Path, out: &Path, ema: bool) -> anyhow::Result<()> {
     let saved = super::checkpoint::load(checkpoint)?;
+    anyhow::ensure!(
+        !ema || !saved.ema.is_empty(),
+        "{} holds no weight average (train with --ema-decay)",
+        checkpoint.display()
+    );
     let config: Config =
         serde_json::from_value(saved.meta.run["config"].clone()).with_context(|| {
             format!(
@@ -263,13 +270,15 @@ pub fn export(checkpoint: &Path, out: &Path) -> anyhow::Result<()> {
             )
         })?;
     let compact = GraspNet::new_with_dtype(config, 0, DType::F16)?;
-    super::checkpoint::restore_params(compact.vars(), &saved.params)?;
+    let weights = if ema { &saved.ema } else { &saved.params };
+    super::checkpoint::restore_params(compact.vars(), weights)?;
     save_creating_dir(&compact, out)?;
     println!(
-        "wrote {} (f16) from step {} of {}",
+        "wrote {} (f16) from step {} of {}{}",
         out.display(),
         saved.meta.step,
-        checkpoint.display()
+        checkpoint.display(),
+        if ema { " (weight average)" } else { "" }
     );
     Ok(())
 }

@@ -19,6 +19,7 @@ use rand_chacha::ChaCha8Rng;
 
 use super::adam::{Adam, AdamParams};
 use super::checkpoint::{self, CheckpointMeta, RngState};
+use super::ema::Ema;
 use super::loader::{self, Loader, Schedule};
 use super::log::CsvLog;
 use super::loss::{LossParts, LossValues, LossWeights};
@@ -64,6 +65,9 @@ pub struct LoopSettings {
     pub progress_bar: bool,
     /// The run's settings; stored in checkpoints, and a resumed run must match.
     pub run: serde_json::Value,
+    /// Keep a moving average of the weights with this decay (in the
+    /// checkpoint; not part of `run`: it never changes the training).
+    pub ema_decay: Option<f64>,
 }
 
 /// What a stretch did.
@@ -102,6 +106,7 @@ pub fn train<O: Objective>(
     let mut adam = Adam::new(&vars, settings.adam)?;
     let mut rng = loader::step_rng(settings.seed, loader::TRAINER_STREAM);
     let (mut step, mut previous_wall) = (0u64, 0f64);
+    let mut saved_ema = BTreeMap::new();
     if resume && settings.checkpoint.exists() {
         let saved = checkpoint::load(&settings.checkpoint)?;
         anyhow::ensure!(
@@ -116,6 +121,7 @@ pub fn train<O: Objective>(
         rng = saved.meta.rng.restore()?;
         step = saved.meta.step;
         previous_wall = saved.meta.wall_seconds;
+        saved_ema = saved.ema;
         tracing::info!(step, "resumed from {}", settings.checkpoint.display());
     } else if resume {
         tracing::info!(
@@ -123,6 +129,16 @@ pub fn train<O: Objective>(
             settings.checkpoint.display()
         );
     }
+    let mut ema = match settings.ema_decay {
+        Some(decay) if saved_ema.is_empty() => Some(Ema::new(&vars, decay)?),
+        Some(decay) => Some(Ema::restore(&vars, decay, saved_ema)?),
+        None => {
+            if !saved_ema.is_empty() {
+                tracing::warn!("the checkpoint's weight average is dropped (no EMA decay given)");
+            }
+            None
+        }
+    };
     let resume_step = (step > 0).then_some(step);
     let mut loss_log = CsvLog::open(&settings.loss_log, &loss_header(), resume_step)?;
     let mut validation_log: Option<CsvLog> = None;
@@ -145,7 +161,12 @@ pub fn train<O: Objective>(
     let mut last_validation = None;
     let mut validated_at = step;
 
-    let save = |step: u64, adam: &Adam, rng: &ChaCha8Rng, wall: f64| -> anyhow::Result<()> {
+    let save = |step: u64,
+                adam: &Adam,
+                ema: Option<&Ema>,
+                rng: &ChaCha8Rng,
+                wall: f64|
+     -> anyhow::Result<()> {
         let meta = CheckpointMeta {
             format: checkpoint::FORMAT.into(),
             step,
@@ -154,7 +175,7 @@ pub fn train<O: Objective>(
             wall_seconds: wall,
             run: settings.run.clone(),
         };
-        checkpoint::save(&settings.checkpoint, &vars, adam, &meta)
+        checkpoint::save(&settings.checkpoint, &vars, adam, ema, &meta)
     };
 
     while step < settings.steps {
@@ -182,6 +203,9 @@ pub fn train<O: Objective>(
         if values.total.is_finite() {
             let grads = total.backward()?;
             adam.step(&grads)?;
+            if let Some(ema) = &mut ema {
+                ema.update(&vars)?;
+            }
             consecutive_bad = 0;
         } else {
             skipped += 1;
@@ -221,6 +245,7 @@ pub fn train<O: Objective>(
             save(
                 step,
                 &adam,
+                ema.as_ref(),
                 &rng,
                 previous_wall + started.elapsed().as_secs_f64(),
             )?;
@@ -242,7 +267,7 @@ pub fn train<O: Objective>(
     }
     let wall = started.elapsed().as_secs_f64();
     if step > first_step || !settings.checkpoint.exists() {
-        save(step, &adam, &rng, previous_wall + wall)?;
+        save(step, &adam, ema.as_ref(), &rng, previous_wall + wall)?;
     }
     bar.finish_and_clear();
     Ok(Summary {
@@ -388,6 +413,7 @@ mod tests {
             prefetch: 2,
             progress_bar: false,
             run: serde_json::json!({"test": true}),
+            ema_decay: Some(0.8),
         }
     }
 
@@ -437,6 +463,16 @@ mod tests {
         .unwrap();
         assert_eq!((summary.first_step, summary.last_step), (7, 12));
         assert_eq!(weights(&straight), weights(&second));
+        let average = |dir: &std::path::Path| {
+            let saved = checkpoint::load(&dir.join("last.safetensors")).unwrap();
+            saved.ema["w"].to_vec1::<f32>().unwrap()
+        };
+        assert_eq!(
+            average(&straight_dir),
+            average(&split_dir),
+            "the EMA resumes too"
+        );
+        assert_ne!(average(&straight_dir), weights(&straight));
 
         let losses = super::super::log::read_series(&split_dir.join("losses.csv")).unwrap();
         let straight_losses =
