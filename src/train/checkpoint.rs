@@ -211,9 +211,21 @@ pub fn load(path: &Path) -> anyhow::Result<Checkpoint> {
     })
 }
 
-/// Copies saved values into the model's parameters; every parameter must be
-/// in the checkpoint with its exact shape, and nothing else may be.
+/// Copies saved values into the model's parameters (see [`check_params`]).
 pub fn restore_params(
+    vars: &BTreeMap<String, Var>,
+    saved: &BTreeMap<String, Tensor>,
+) -> anyhow::Result<()> {
+    check_params(vars, saved)?;
+    for (name, var) in vars {
+        var.set(&saved[name].to_dtype(var.dtype())?)?;
+    }
+    Ok(())
+}
+
+/// Every parameter must be in `saved` with its exact shape, and nothing else
+/// may be.
+pub fn check_params(
     vars: &BTreeMap<String, Var>,
     saved: &BTreeMap<String, Tensor>,
 ) -> anyhow::Result<()> {
@@ -227,7 +239,6 @@ pub fn restore_params(
             value.dims(),
             var.dims()
         );
-        var.set(&value.to_dtype(var.dtype())?)?;
     }
     let unknown: Vec<_> = saved.keys().filter(|k| !vars.contains_key(*k)).collect();
     anyhow::ensure!(

@@ -41,21 +41,7 @@ impl Ema {
         saved: BTreeMap<String, Tensor>,
     ) -> anyhow::Result<Self> {
         check_decay(decay)?;
-        for (name, var) in vars {
-            let value = saved
-                .get(name)
-                .with_context(|| format!("the saved average lacks parameter `{name}`"))?;
-            anyhow::ensure!(
-                value.dims() == var.dims(),
-                "averaged parameter `{name}`: saved shape {:?}, model {:?}",
-                value.dims(),
-                var.dims()
-            );
-        }
-        anyhow::ensure!(
-            saved.len() == vars.len(),
-            "the saved average has parameters the model lacks"
-        );
+        super::checkpoint::check_params(vars, &saved).context("the saved weight average")?;
         let shadow = saved
             .into_iter()
             .map(|(name, t)| Ok((name, t.to_dtype(DType::F32)?)))
