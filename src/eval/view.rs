@@ -145,18 +145,14 @@ impl ViewJudge<'_> {
         }
     }
 
-    /// Quality of one grasp against object `object_id` (spec §5 steps 5–6).
-    pub fn quality(&self, grasp: &Grasp, object_id: u16) -> f32 {
-        self.judge(grasp, object_id).1
-    }
-
-    /// The outcome and quality (μ, or −1) of one grasp against `object_id`.
+    /// The outcome and quality (μ, or −1) of one grasp against `object_id`
+    /// (spec §5 steps 5–6).
     pub fn judge(&self, grasp: &Grasp, object_id: u16) -> (Outcome, f32) {
         let gripper = self.gripper_pose(grasp);
-        if SceneCollider::hits_table(&gripper) {
+        let boxes = gripper.part_boxes();
+        if SceneCollider::hits_table(&boxes) {
             return (Outcome::HitsTable, FAILED);
         }
-        let boxes = gripper.part_boxes();
         if self
             .collider
             .collides_with_objects(&gripper, &boxes, Some(object_id))
@@ -299,18 +295,20 @@ mod tests {
             models: &models,
             table_from_camera: camera(),
         };
-        assert_eq!(judge.quality(&top_grasp(0.1, 0.0, 0.06, 1.0), 2), 0.2);
+        assert_eq!(judge.judge(&top_grasp(0.1, 0.0, 0.06, 1.0), 2).1, 0.2);
         // Closing axis 30° off the face normal: contacts on two adjacent faces?
         // No: a 30° tilt on a cube still hits the two opposite faces, each normal
         // 30° off the line between the contacts, so μ ≥ tan 30° = 0.577 → 0.6.
         assert_eq!(
-            judge.quality(&top_grasp(0.1, 30f32.to_radians(), 0.08, 1.0), 2),
+            judge
+                .judge(&top_grasp(0.1, 30f32.to_radians(), 0.08, 1.0), 2)
+                .1,
             0.6
         );
         // Too narrow: the fingers cut into the cube.
-        assert_eq!(judge.quality(&top_grasp(0.1, 0.0, 0.03, 1.0), 2), FAILED);
+        assert_eq!(judge.judge(&top_grasp(0.1, 0.0, 0.03, 1.0), 2).1, FAILED);
         // Over empty table: empty grasp.
-        assert_eq!(judge.quality(&top_grasp(0.0, 0.0, 0.06, 1.0), 1), FAILED);
+        assert_eq!(judge.judge(&top_grasp(0.0, 0.0, 0.06, 1.0), 1).1, FAILED);
         // The outcomes say which test each failure failed.
         let outcome = |g: &Grasp, id| judge.judge(g, id).0;
         assert_eq!(outcome(&top_grasp(0.1, 0.0, 0.06, 1.0), 2), Outcome::Holds);

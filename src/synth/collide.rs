@@ -152,16 +152,14 @@ impl SceneCollider {
     /// Whether the gripper's fingers or palm meet the table or any object
     /// other than `skip` (pass `None` to test every object).
     pub fn collides(&self, gripper: &GripperPose, skip: Option<u16>) -> bool {
-        Self::hits_table(gripper)
-            || self.collides_with_objects(gripper, &gripper.part_boxes(), skip)
+        let boxes = gripper.part_boxes();
+        Self::hits_table(&boxes) || self.collides_with_objects(gripper, &boxes, skip)
     }
 
-    /// Whether the gripper's fingers or palm reach below the table plane.
-    pub fn hits_table(gripper: &GripperPose) -> bool {
-        gripper
-            .part_boxes()
-            .iter()
-            .any(|(pose, half)| box_hits_table(pose, half))
+    /// Whether any of the gripper's part boxes ([`GripperPose::part_boxes`])
+    /// reaches below the table top.
+    pub fn hits_table(boxes: &[(Isometry3, Vector3); 3]) -> bool {
+        boxes.iter().any(|(pose, half)| box_hits_table(pose, half))
     }
 
     /// Whether the gripper's fingers or palm meet an object other than `skip`
