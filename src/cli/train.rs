@@ -45,6 +45,10 @@ pub struct Options {
     /// `full` or `no_occupancy`.
     #[arg(long, default_value = "full")]
     pub variant: String,
+    /// Full variant: the grasp decoder also reads GSNet's crop feature (an
+    /// experiment beside the paper's model; part of the run's config).
+    #[arg(long)]
+    pub grasp_crop: bool,
     /// Training dataset directories (`occugrasp synth` output).
     #[arg(long, num_args = 1.., default_value = "data/train")]
     pub data: Vec<PathBuf>,

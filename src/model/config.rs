@@ -132,6 +132,12 @@ pub struct Config {
     /// `no_occupancy` crop: neighbours per cylinder and MLP widths (spec §2.5).
     pub crop_neighbours: usize,
     pub crop_mlp: Vec<usize>,
+    /// Full variant only: the grasp decoder also reads that crop, beside the
+    /// occupancy-enhanced shape feature (not in the paper: an experiment on
+    /// whether the occupancy feature adds to GSNet's; README, session 7).
+    /// Off in every preset; files written before it existed read as off.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub grasp_crop: bool,
     /// In-plane angles and depths of the grasp decoder.
     pub num_angles: usize,
     pub num_depths: usize,
@@ -200,6 +206,7 @@ impl Config {
             head_hidden: 256,
             crop_neighbours: 16,
             crop_mlp: vec![256, 256],
+            grasp_crop: false,
             num_angles: 12,
             num_depths: 4,
         }
@@ -348,11 +355,30 @@ impl Config {
             .unwrap_or(0)
     }
 
+    /// Width of the crop feature (spec §2.5).
+    pub fn crop_channels(&self) -> usize {
+        *self.crop_mlp.last().unwrap_or(&0)
+    }
+
+    /// Width of the full variant's occupancy-enhanced shape feature (what the
+    /// refinement view head reads).
+    pub fn shape_feature_channels(&self) -> usize {
+        self.shape_encoder_channels() + self.query_channels()
+    }
+
+    /// Whether the network crops GSNet's feature among the grasp points.
+    pub fn uses_crop(&self) -> bool {
+        self.variant == Variant::NoOccupancy || self.grasp_crop
+    }
+
     /// Width of the feature the grasp decoder reads, per variant.
     pub fn grasp_feature_channels(&self) -> usize {
         match self.variant {
-            Variant::Full => self.shape_encoder_channels() + self.query_channels(),
-            Variant::NoOccupancy => *self.crop_mlp.last().unwrap_or(&0),
+            Variant::Full if self.grasp_crop => {
+                self.shape_feature_channels() + self.crop_channels()
+            }
+            Variant::Full => self.shape_feature_channels(),
+            Variant::NoOccupancy => self.crop_channels(),
         }
     }
 
@@ -393,6 +419,10 @@ impl Config {
         anyhow::ensure!(
             !self.crop_mlp.is_empty() && self.crop_neighbours > 0,
             "empty no_occupancy crop"
+        );
+        anyhow::ensure!(
+            !self.grasp_crop || self.variant == Variant::Full,
+            "grasp_crop adds the crop to the full variant's feature; no_occupancy always uses it"
         );
         anyhow::ensure!(
             self.cylinder_min < self.cylinder_max && self.cylinder_radius > 0.0,

@@ -69,9 +69,11 @@ pub fn estimate(cfg: &Config, n_points: usize, queries_per_point: f64) -> f64 {
     f += 2.0 * v0 * (cp * 3) as f64; // graspable head
     f += mlp(m, cp, &[cp, cfg.num_views]);
     let grasp_out = 2 * cfg.num_angles * cfg.num_depths;
+    if cfg.uses_crop() {
+        f += mlp(m * cfg.crop_neighbours as f64, 3 + cp, &cfg.crop_mlp);
+    }
     match cfg.variant {
         Variant::NoOccupancy => {
-            f += mlp(m * cfg.crop_neighbours as f64, 3 + cp, &cfg.crop_mlp);
             f += mlp(
                 m,
                 cfg.grasp_feature_channels(),
@@ -106,7 +108,7 @@ pub fn estimate(cfg: &Config, n_points: usize, queries_per_point: f64) -> f64 {
             f += 2.0 * sa;
             f += mlp(
                 m,
-                cfg.grasp_feature_channels(),
+                cfg.shape_feature_channels(),
                 &[cfg.head_hidden, cfg.num_views],
             );
             f += mlp(

@@ -225,33 +225,31 @@ impl GraspNet {
         let grasp_out = 2 * c.num_angles * c.num_depths;
         let (mut triplane, mut position, mut occupancy, mut shape, mut refine, mut crop) =
             (None, None, None, None, None, None);
-        match c.variant {
-            Variant::Full => {
-                triplane = Some(TriPlane::new(&root.pp("triplane"), c)?);
-                let pe = c.position_channels;
-                position = Some(Mlp::new(
-                    &root.pp("occupancy.position"),
-                    9,
-                    &[pe, pe],
-                    true,
-                )?);
-                occupancy = Some(Mlp::new(
-                    &root.pp("occupancy.decoder"),
-                    c.query_channels(),
-                    &[c.occupancy_hidden, 1],
-                    false,
-                )?);
-                shape = Some(ShapeEncoder::new(&root.pp("shape"), &c.set_abstraction)?);
-                refine = Some(Mlp::new(
-                    &root.pp("refine"),
-                    c.grasp_feature_channels(),
-                    &[c.head_hidden, c.num_views],
-                    false,
-                )?);
-            }
-            Variant::NoOccupancy => {
-                crop = Some(Mlp::new(&root.pp("crop"), 3 + cp, &c.crop_mlp, true)?);
-            }
+        if c.variant == Variant::Full {
+            triplane = Some(TriPlane::new(&root.pp("triplane"), c)?);
+            let pe = c.position_channels;
+            position = Some(Mlp::new(
+                &root.pp("occupancy.position"),
+                9,
+                &[pe, pe],
+                true,
+            )?);
+            occupancy = Some(Mlp::new(
+                &root.pp("occupancy.decoder"),
+                c.query_channels(),
+                &[c.occupancy_hidden, 1],
+                false,
+            )?);
+            shape = Some(ShapeEncoder::new(&root.pp("shape"), &c.set_abstraction)?);
+            refine = Some(Mlp::new(
+                &root.pp("refine"),
+                c.shape_feature_channels(),
+                &[c.head_hidden, c.num_views],
+                false,
+            )?);
+        }
+        if c.uses_crop() {
+            crop = Some(Mlp::new(&root.pp("crop"), 3 + cp, &c.crop_mlp, true)?);
         }
         let grasp = Mlp::new(
             &root.pp("grasp"),
@@ -475,16 +473,7 @@ impl GraspNet {
         let (a_n, d_n) = (cfg.num_angles, cfg.num_depths);
         let (feature, occupancy_logits, refined_view_scores, final_rotations) = match cfg.variant {
             Variant::NoOccupancy => {
-                let crop = self.crop.as_ref().context("no_occupancy crop missing")?;
-                let gp: Vec<&[Point3]> = s1.grasp_points.iter().map(Vec::as_slice).collect();
-                let (idx, rel) =
-                    crop_grasp_points(&gp, rotations, &self.cylinder(), cfg.crop_neighbours);
-                let k = cfg.crop_neighbours;
-                let rel =
-                    Tensor::from_vec(rel, (total * k, 3), &Device::Cpu)?.to_dtype(self.dtype)?;
-                let idx = Tensor::from_vec(idx, total * k, &Device::Cpu)?;
-                let x = Tensor::cat(&[&rel, &s1.grasp_features.index_select(&idx, 0)?], 1)?;
-                let f = group_max(&crop.forward(&x)?, k)?;
+                let f = self.crop_features(s1, rotations)?;
                 timer.lap("crop");
                 (f, None, None, rotations.to_vec())
             }
@@ -503,7 +492,14 @@ impl GraspNet {
                     refined_rotations,
                     timer,
                 )?;
-                (full.0, Some(full.1), Some(full.2), full.3)
+                let feature = if cfg.grasp_crop {
+                    let crop = self.crop_features(s1, &full.3)?;
+                    timer.lap("crop");
+                    Tensor::cat(&[&full.0, &crop], 1)?
+                } else {
+                    full.0
+                };
+                (feature, Some(full.1), Some(full.2), full.3)
             }
         };
         let out = self
@@ -520,6 +516,20 @@ impl GraspNet {
             grasp_widths,
             rotations: final_rotations,
         })
+    }
+
+    /// GSNet's crop feature `(B·M, C_crop)` of the grasp regions at
+    /// `rotations` (spec §2.5).
+    fn crop_features(&self, s1: &Stage1, rotations: &[Matrix3]) -> anyhow::Result<Tensor> {
+        let crop = self.crop.as_ref().context("crop MLP missing")?;
+        let k = self.config.crop_neighbours;
+        let total = rotations.len();
+        let gp: Vec<&[Point3]> = s1.grasp_points.iter().map(Vec::as_slice).collect();
+        let (idx, rel) = crop_grasp_points(&gp, rotations, &self.cylinder(), k);
+        let rel = Tensor::from_vec(rel, (total * k, 3), &Device::Cpu)?.to_dtype(self.dtype)?;
+        let idx = Tensor::from_vec(idx, total * k, &Device::Cpu)?;
+        let x = Tensor::cat(&[&rel, &s1.grasp_features.index_select(&idx, 0)?], 1)?;
+        Ok(group_max(&crop.forward(&x)?, k)?)
     }
 
     /// Query features `(Q, C_Q)` and occupancy logits `(Q)` of the query voxels.

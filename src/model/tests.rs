@@ -45,8 +45,14 @@ fn assert_same(a: &Inference, b: &Inference, tol: f32) {
 
 #[test]
 fn batch_of_four_equals_four_single_runs() -> anyhow::Result<()> {
-    for variant in [Variant::Full, Variant::NoOccupancy] {
-        let net = GraspNet::new(Config::tiny().with_variant(variant), 5)?;
+    let configs = [
+        Config::tiny(),
+        tiny_with_grasp_crop(),
+        Config::tiny().with_variant(Variant::NoOccupancy),
+    ];
+    for config in configs {
+        let variant = config.variant;
+        let net = GraspNet::new(config, 5)?;
         let cs = clouds(4);
         let refs: Vec<&[Point3]> = cs.iter().map(Vec::as_slice).collect();
         let batched = net.infer(&refs, 7)?;
@@ -118,6 +124,44 @@ fn the_average_of_networks_is_their_element_wise_mean() -> anyhow::Result<()> {
     let err = GraspNet::average(&mixed, DType::F32).unwrap_err();
     assert!(err.to_string().contains("another config"), "{err}");
     assert!(GraspNet::average(&[], DType::F32).is_err());
+    Ok(())
+}
+
+#[test]
+fn grasp_crop_widens_the_grasp_head_and_survives_a_weight_file() -> anyhow::Result<()> {
+    let plain = GraspNet::new(Config::tiny(), 9)?;
+    let net = GraspNet::new(tiny_with_grasp_crop(), 9)?;
+    let crop_width = net.config().crop_channels();
+    let head_in = |n: &GraspNet| n.vars()["grasp.0.weight"].as_tensor().dims()[0];
+    assert_eq!(head_in(&net), head_in(&plain) + crop_width);
+    assert!(net.vars().contains_key("crop.0.weight"));
+    assert!(!plain.vars().contains_key("crop.0.weight"));
+    // The refinement head reads the paper's shape feature either way.
+    let refine_in = |n: &GraspNet| n.vars()["refine.0.weight"].as_tensor().dims()[0];
+    assert_eq!(refine_in(&net), refine_in(&plain));
+
+    let dir = std::env::temp_dir().join(format!("occugrasp-crop-test-{}", std::process::id()));
+    std::fs::create_dir_all(&dir)?;
+    let path = dir.join("crop.safetensors");
+    net.save(&path)?;
+    let loaded = GraspNet::load(&path)?;
+    assert!(loaded.config().grasp_crop);
+    let c = &clouds(1)[0];
+    assert_same(&net.infer(&[c], 1)?[0], &loaded.infer(&[c], 1)?[0], 0.0);
+    std::fs::remove_dir_all(&dir)?;
+
+    // Configs without the field (every file written before it) read as off.
+    let mut json = serde_json::to_value(Config::tiny())?;
+    assert!(json.get("grasp_crop").is_none());
+    let parsed: Config = serde_json::from_value(json)?;
+    assert!(!parsed.grasp_crop);
+
+    let bad = Config {
+        grasp_crop: true,
+        ..Config::tiny().with_variant(Variant::NoOccupancy)
+    };
+    let err = GraspNet::new(bad, 0).unwrap_err().to_string();
+    assert!(err.contains("grasp_crop"), "{err}");
     Ok(())
 }
 
@@ -242,12 +286,16 @@ fn training_loss(net: &GraspNet, cloud: &[Point3], weights_seed: u64) -> anyhow:
     Ok(loss)
 }
 
+/// The tiny full variant with GSNet's crop in the grasp feature.
+fn tiny_with_grasp_crop() -> Config {
+    Config {
+        grasp_crop: true,
+        ..Config::tiny()
+    }
+}
+
 #[test]
 fn full_training_forward_gradients_match_finite_differences() -> anyhow::Result<()> {
-    let net = GraspNet::new_with_dtype(Config::tiny(), 3, DType::F64)?;
-    let cloud = table_scene(Config::tiny().num_points, 42);
-    let loss = training_loss(&net, &cloud, 1)?;
-    let grads = loss.backward()?;
     let probes = [
         "backbone.stem.weight",
         "backbone.enc3.block.conv2.weight",
@@ -264,10 +312,33 @@ fn full_training_forward_gradients_match_finite_differences() -> anyhow::Result<
         "refine.0.weight",
         "grasp.1.bias",
     ];
+    check_gradients(Config::tiny(), &probes)
+}
+
+#[test]
+fn grasp_crop_training_forward_gradients_match_finite_differences() -> anyhow::Result<()> {
+    let probes = [
+        "backbone.head.weight",
+        "occupancy.decoder.0.weight",
+        "shape.sa4.0.weight",
+        "refine.0.weight",
+        "crop.0.weight",
+        "crop.0.bias",
+        "grasp.0.weight",
+    ];
+    check_gradients(tiny_with_grasp_crop(), &probes)
+}
+
+/// Backward against central finite differences on three elements of each probe.
+fn check_gradients(config: Config, probes: &[&str]) -> anyhow::Result<()> {
+    let net = GraspNet::new_with_dtype(config, 3, DType::F64)?;
+    let cloud = table_scene(net.config().num_points, 42);
+    let loss = training_loss(&net, &cloud, 1)?;
+    let grads = loss.backward()?;
     let eps = 1e-7;
     let mut checked = 0;
     let mut failures = Vec::new();
-    for name in probes {
+    for &name in probes {
         let var = net
             .vars()
             .get(name)

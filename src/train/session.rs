@@ -57,7 +57,12 @@ pub fn validate(net: &GraspNet, split: &SplitData, views: usize) -> anyhow::Resu
 
 fn model_config(args: &Options) -> anyhow::Result<Config> {
     let variant: Variant = args.variant.parse()?;
-    Ok(Config::preset(&args.preset)?.with_variant(variant))
+    let config = Config {
+        grasp_crop: args.grasp_crop,
+        ..Config::preset(&args.preset)?.with_variant(variant)
+    };
+    config.validate()?;
+    Ok(config)
 }
 
 /// The paper's loss weights with the occupancy weight from `args`.
