@@ -151,7 +151,7 @@ fn grasp_crop_widens_the_grasp_head_and_survives_a_weight_file() -> anyhow::Resu
     std::fs::remove_dir_all(&dir)?;
 
     // Configs without the field (every file written before it) read as off.
-    let mut json = serde_json::to_value(Config::tiny())?;
+    let json = serde_json::to_value(Config::tiny())?;
     assert!(json.get("grasp_crop").is_none());
     let parsed: Config = serde_json::from_value(json)?;
     assert!(!parsed.grasp_crop);
