@@ -15,9 +15,9 @@ use rayon::prelude::*;
 
 use crate::geometry::workspace::{self, Crop, CropMode};
 use crate::geometry::{Isometry3, Matrix3, Point3, Vector3};
-use crate::grasp::Grasp;
 use crate::grasp::collision::{CollisionConfig, CollisionDetector, TablePlane};
 use crate::grasp::nms::{NmsConfig, nms_grasps};
+use crate::grasp::{Grasp, MAX_WIDTH, widen};
 use crate::model::{Inference, Occupancy};
 
 /// Default number of grasps returned.
@@ -29,6 +29,9 @@ pub const DEFAULT_MIN_POINTS: usize = 64;
 /// NMS thresholds (graspnet-spec §5): translation (m) and rotation (rad).
 pub const NMS_TRANSLATION: f32 = 0.03;
 pub const NMS_ROTATION: f32 = std::f32::consts::PI / 6.0;
+/// Default [`PlanOptions::width_margin`] (m): the smallest margin within 0.1
+/// AP of the best on the validation scenes (README "The width margin").
+pub const DEFAULT_WIDTH_MARGIN: f32 = 0.02;
 /// The pre-grasp pose sits this far back along the approach (m).
 pub const PRE_GRASP_OFFSET: f32 = 0.1;
 /// The palm face sits this far behind the grasp point (graspnet-spec §1.4 (b)).
@@ -75,6 +78,9 @@ pub struct PlanOptions {
     pub base_from_camera: Option<Isometry3>,
     pub approach_cone: Option<ApproachCone>,
     pub max_opening: Option<f32>,
+    /// Every grasp opens this much wider than the model's width (m), up to
+    /// `max_opening` or [`MAX_WIDTH`], before the collision check.
+    pub width_margin: f32,
     pub target_label: Option<u32>,
     pub seed: u64,
 }
@@ -90,6 +96,7 @@ impl Default for PlanOptions {
             base_from_camera: None,
             approach_cone: None,
             max_opening: None,
+            width_margin: DEFAULT_WIDTH_MARGIN,
             target_label: None,
             seed: 0,
         }
@@ -290,6 +297,12 @@ impl Planner {
         if let Some(max_opening) = options.max_opening {
             removed.max_opening = retain_count(&mut grasps, |g| g.width <= max_opening);
         }
+        // After the opening filter: the margin never costs a grasp the gripper can make.
+        widen(
+            &mut grasps,
+            options.width_margin,
+            options.max_opening.unwrap_or(MAX_WIDTH),
+        );
         // A non-finite score never passes (counted with min_score).
         removed.min_score = not_finite;
         if let Some(min_score) = options.min_score {

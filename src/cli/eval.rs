@@ -48,7 +48,8 @@ pub struct Args {
     #[arg(long, value_enum, default_value = "none")]
     pub collision_check: CollisionCheck,
     /// Open every model grasp this much wider (m) before the collision check
-    /// and scoring (a diagnostic; the service returns the model's widths).
+    /// and scoring, as the service's `width_margin` does (0: the model's own
+    /// widths; the service's default is `planner::DEFAULT_WIDTH_MARGIN`).
     #[arg(long, default_value_t = 0.0)]
     pub width_margin: f32,
     /// Most views scored per split.

@@ -8,7 +8,7 @@ use crate::grasp::collision::TablePlane;
 use crate::grasp::views::{
     NUM_ANGLES, NUM_DEPTHS, angle_bin, depth_bin, rotation_from_approach, template_views,
 };
-use crate::grasp::{GRASP_HEIGHT, Grasp, MAX_WIDTH};
+use crate::grasp::{GRASP_HEIGHT, Grasp, MAX_WIDTH, widen};
 use crate::model::output::Inference;
 use crate::planner::collision_filter;
 use crate::synth::collide::SceneCollider;
@@ -254,8 +254,7 @@ pub fn table_in_camera(table_from_camera: &Isometry3) -> TablePlane {
 /// With a [`CollisionCheck`], grasps that collide with the view's whole
 /// observed cloud (and the predicted occupancy) or dip under the known table
 /// plane are dropped, through the planner's own filter. A `width_margin`
-/// opens every grasp wider before the check (a diagnostic: how many of the
-/// model's grasps fail only by closing too narrow).
+/// opens every grasp wider before the check, as the service's option does.
 pub struct ModelPlanner<'a> {
     /// The loaded network.
     pub net: &'a crate::model::net::GraspNet,
@@ -265,13 +264,6 @@ pub struct ModelPlanner<'a> {
     pub collision: CollisionCheck,
     /// Added to every grasp's width (m), capped at the gripper's maximum.
     pub width_margin: f32,
-}
-
-/// Opens every grasp by `margin` (m), up to [`MAX_WIDTH`].
-pub fn widen(grasps: &mut [Grasp], margin: f32) {
-    for g in grasps {
-        g.width = (g.width + margin).clamp(0.0, MAX_WIDTH);
-    }
 }
 
 impl GraspSource for ModelPlanner<'_> {
@@ -297,7 +289,7 @@ impl GraspSource for ModelPlanner<'_> {
             .infer(&[&sampled], seed)?
             .pop()
             .ok_or_else(|| anyhow::anyhow!("the model returned no result"))?;
-        widen(&mut inference.grasps, self.width_margin);
+        widen(&mut inference.grasps, self.width_margin, MAX_WIDTH);
         let occupancy = match (self.collision, &inference.occupancy) {
             (CollisionCheck::None, _) => return Ok(inference),
             (CollisionCheck::Observed, _) => None,
@@ -317,25 +309,6 @@ impl GraspSource for ModelPlanner<'_> {
 mod tests {
     use super::*;
     use crate::geometry::UnitQuaternion;
-
-    #[test]
-    fn widening_adds_the_margin_up_to_the_maximum_width() {
-        let grasp = |width| Grasp {
-            score: 1.0,
-            width,
-            height: GRASP_HEIGHT,
-            depth: 0.02,
-            rotation: crate::geometry::Matrix3::identity(),
-            translation: Vector3::zeros(),
-            object_id: -1,
-        };
-        let mut grasps = vec![grasp(0.03), grasp(MAX_WIDTH - 0.005)];
-        widen(&mut grasps, 0.01);
-        assert!((grasps[0].width - 0.04).abs() < 1e-7);
-        assert_eq!(grasps[1].width, MAX_WIDTH);
-        widen(&mut grasps, 0.0);
-        assert!((grasps[0].width - 0.04).abs() < 1e-7);
-    }
 
     #[test]
     fn the_table_plane_in_camera_measures_height_above_the_table() {

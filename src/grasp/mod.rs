@@ -127,6 +127,14 @@ pub enum GraspFileError {
     },
 }
 
+/// Opens every grasp by `margin` (m), up to `max_width`; a grasp already at
+/// or past `max_width` keeps its width.
+pub fn widen(grasps: &mut [Grasp], margin: f32, max_width: f32) {
+    for g in grasps {
+        g.width = (g.width + margin).min(max_width.max(g.width));
+    }
+}
+
 /// Grasps from an (N, 17) array of f32 or f64 rows (graspnetAPI dumps f64, GSNet f32).
 pub fn grasps_from_npy(array: &NpyArray) -> Result<Vec<Grasp>, GraspFileError> {
     let values = match &array.data {
@@ -208,6 +216,22 @@ mod tests {
         assert_eq!(Grasp::from_row(&row), g);
         let fingertip = g.fingertip_centre();
         assert!((fingertip.coords - (g.translation + g.approach() * 0.03)).norm() < 1e-7);
+    }
+
+    #[test]
+    fn widening_adds_the_margin_up_to_the_maximum_width() {
+        let with_width = |width| Grasp {
+            width,
+            ..sample_grasp()
+        };
+        let mut grasps = vec![with_width(0.03), with_width(0.075), with_width(0.09)];
+        widen(&mut grasps, 0.01, 0.08);
+        assert!((grasps[0].width - 0.04).abs() < 1e-7);
+        assert_eq!(grasps[1].width, 0.08);
+        // Already past the maximum: unchanged, never narrowed.
+        assert_eq!(grasps[2].width, 0.09);
+        widen(&mut grasps, 0.0, MAX_WIDTH);
+        assert!((grasps[0].width - 0.04).abs() < 1e-7);
     }
 
     #[test]

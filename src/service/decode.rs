@@ -14,7 +14,11 @@ use std::time::Duration;
 
 use crate::geometry::workspace::Crop;
 use crate::geometry::{Isometry3, Matrix3, Point3, UnitQuaternion, Vector3};
-use crate::planner::{ApproachCone, DEFAULT_MAX_GRASPS, MAX_GRASPS_LIMIT, PlanInput, PlanOptions};
+use crate::grasp::MAX_WIDTH;
+use crate::planner::{
+    ApproachCone, DEFAULT_MAX_GRASPS, DEFAULT_WIDTH_MARGIN, MAX_GRASPS_LIMIT, PlanInput,
+    PlanOptions,
+};
 use crate::service::ServiceError;
 use crate::service::proto;
 
@@ -264,7 +268,8 @@ fn decode_timeout(timeout_ms: Option<u32>, limits: &Limits) -> Result<Option<Dur
 /// 3-vectors with min < max; `camera_to_base` 16 finite values forming a
 /// rigid transform (orthonormal rotation, last row 0 0 0 1); an approach cone
 /// with a non-zero direction and an angle in (0, π]; a positive finite
-/// `max_opening`.
+/// `max_opening`; `width_margin` in 0..=[`MAX_WIDTH`] (default
+/// [`DEFAULT_WIDTH_MARGIN`]).
 pub fn decode_options(options: proto::PlanOptions) -> Result<PlanOptions> {
     let max_grasps = match options.max_grasps {
         None => DEFAULT_MAX_GRASPS,
@@ -324,6 +329,15 @@ pub fn decode_options(options: proto::PlanOptions) -> Result<PlanOptions> {
             "max_opening must be a positive width in metres, got {opening}"
         ));
     }
+    let width_margin = match options.width_margin {
+        None => DEFAULT_WIDTH_MARGIN,
+        Some(m) if (0.0..=MAX_WIDTH).contains(&m) => m,
+        Some(m) => {
+            return invalid(format!(
+                "width_margin must be in 0..={MAX_WIDTH} metres, got {m}"
+            ));
+        }
+    };
     Ok(PlanOptions {
         max_grasps,
         min_score: options.min_score,
@@ -333,6 +347,7 @@ pub fn decode_options(options: proto::PlanOptions) -> Result<PlanOptions> {
         base_from_camera,
         approach_cone,
         max_opening: options.max_opening,
+        width_margin,
         target_label: options.target_label,
         seed: options.seed.unwrap_or(0),
     })
@@ -593,5 +608,25 @@ mod tests {
             ..Default::default()
         };
         assert!(error(with(zero_timeout)).contains("timeout_ms"));
+        for margin in [-0.001, 0.11, f32::NAN, f32::INFINITY] {
+            let message = error(with(proto::PlanOptions {
+                width_margin: Some(margin),
+                ..Default::default()
+            }));
+            assert!(
+                message.contains("width_margin must be in 0..=0.1"),
+                "{message}"
+            );
+        }
+        let decoded = |margin| {
+            let options = proto::PlanOptions {
+                width_margin: margin,
+                ..Default::default()
+            };
+            decode_options(options).unwrap().width_margin
+        };
+        assert_eq!(decoded(None), DEFAULT_WIDTH_MARGIN);
+        assert_eq!(decoded(Some(0.0)), 0.0);
+        assert_eq!(decoded(Some(0.1)), 0.1);
     }
 }

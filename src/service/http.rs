@@ -95,6 +95,7 @@ struct FileOptions {
     return_occupancy: Option<bool>,
     seed: Option<u64>,
     max_opening: Option<f32>,
+    width_margin: Option<f32>,
     timeout_ms: Option<u32>,
     request_id: Option<String>,
 }
@@ -213,6 +214,7 @@ fn file_request(points: &[Point3], options: FileOptions) -> proto::PlanRequest {
             return_occupancy: options.return_occupancy,
             seed: options.seed,
             max_opening: options.max_opening,
+            width_margin: options.width_margin,
             timeout_ms: options.timeout_ms,
             ..Default::default()
         }),

@@ -54,6 +54,8 @@ pub struct PlanRequest {
     pub target_label: Option<u32>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub timeout_ms: Option<u32>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub width_margin: Option<f32>,
 }
 
 #[derive(Clone, Debug, Default, Serialize, Deserialize)]
@@ -158,6 +160,7 @@ impl PlanRequest {
             max_opening: self.max_opening,
             target_label: self.target_label,
             timeout_ms: self.timeout_ms,
+            width_margin: self.width_margin,
         };
         Ok(proto::PlanRequest {
             input,

@@ -241,6 +241,24 @@ async fn every_bad_input_gets_its_documented_error_and_the_server_keeps_serving(
         )
         .await;
     }
+    for margin in [-0.01f32, 0.5] {
+        let request = cloud_request(
+            &scene(0),
+            proto::PlanOptions {
+                width_margin: Some(margin),
+                ..Default::default()
+            },
+        );
+        let body = json!({"cloud": {"points": ok_cloud}, "width_margin": margin});
+        check_everywhere(
+            "width_margin",
+            request,
+            body,
+            "invalid_argument",
+            "width_margin must be in 0..=0.1",
+        )
+        .await;
+    }
     let (_, body) =
         http_json(json!({"cloud": {"points": ok_cloud}, "max_grasps": 1_000_000_000_000i64})).await;
     assert_eq!(

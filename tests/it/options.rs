@@ -1,5 +1,5 @@
 //! Each request option, over HTTP JSON (the core is shared, so this covers
-//! every transport): max_grasps, min_score, max_opening, approach cone,
+//! every transport): max_grasps, min_score, max_opening, width_margin, approach cone,
 //! workspace crop, camera_to_base, target mask (cloud labels and depth
 //! instance mask), collision_check reporting.
 
@@ -23,7 +23,8 @@ async fn plan(body: Value) -> PlanResponse {
 }
 
 fn base(extra: Value) -> Value {
-    let mut body = json!({"cloud": {"points": json_points(&scene(0))}, "seed": 3, "collision_check": false, "max_grasps": 1024});
+    // The model's own widths (no margin), so that filters compare with them.
+    let mut body = json!({"cloud": {"points": json_points(&scene(0))}, "seed": 3, "collision_check": false, "max_grasps": 1024, "width_margin": 0.0});
     for (key, value) in extra.as_object().unwrap() {
         body[key] = value.clone();
     }
@@ -54,6 +55,55 @@ async fn max_grasps_min_score_and_max_opening_filter_and_count() {
         narrow.removed["max_opening"] as usize,
         widths.iter().filter(|&&w| w > opening).count()
     );
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn the_width_margin_opens_each_grasp_up_to_the_maximum_opening() {
+    let raw = plan(base(json!({}))).await;
+    let margin = 0.02;
+    let wide = plan(base(json!({ "width_margin": margin }))).await;
+    // Same grasps, same order; only the widths change.
+    assert_eq!(wide.grasps.len(), raw.grasps.len());
+    for (r, w) in raw.grasps.iter().zip(&wide.grasps) {
+        assert_eq!(
+            (r.score, &r.translation, &r.rotation),
+            (w.score, &w.translation, &w.rotation)
+        );
+        let expected = (r.width + margin).min(occugrasp::grasp::MAX_WIDTH.max(r.width));
+        assert!(
+            (w.width - expected).abs() < 1e-6,
+            "{} -> {}",
+            r.width,
+            w.width
+        );
+    }
+    // With a maximum opening, grasps the gripper cannot make are dropped on
+    // the model's width and the rest open at most to it.
+    let mut widths: Vec<f32> = raw.grasps.iter().map(|g| g.width).collect();
+    widths.sort_by(f32::total_cmp);
+    let opening = widths[widths.len() / 2].max(0.001);
+    let capped = plan(base(
+        json!({ "width_margin": margin, "max_opening": opening }),
+    ))
+    .await;
+    assert_eq!(
+        capped.removed["max_opening"] as usize,
+        widths.iter().filter(|&&w| w > opening).count()
+    );
+    let kept: Vec<_> = raw.grasps.iter().filter(|g| g.width <= opening).collect();
+    assert_eq!(capped.grasps.len(), kept.len());
+    for (r, c) in kept.iter().zip(&capped.grasps) {
+        assert!((c.width - (r.width + margin).min(opening)).abs() < 1e-6);
+    }
+    // Without the field the server's default applies.
+    let mut body = base(json!({}));
+    body.as_object_mut().unwrap().remove("width_margin");
+    let default = plan(body).await;
+    let expected = plan(base(
+        json!({ "width_margin": occugrasp::planner::DEFAULT_WIDTH_MARGIN }),
+    ))
+    .await;
+    assert_eq!(default.grasps, expected.grasps);
 }
 
 fn approach(g: &occugrasp::service::json::Grasp) -> [f32; 3] {

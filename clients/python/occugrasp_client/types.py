@@ -167,7 +167,7 @@ def build_request(points, request_id: str = "", **options) -> Any:
     """Builds a `PlanRequest` message from (N, 3) camera-frame points and option keywords.
 
     Options: max_grasps, min_score, collision_check, return_occupancy, seed,
-    max_opening, target_label, timeout_ms, workspace=(min3, max3),
+    max_opening, width_margin, target_label, timeout_ms, workspace=(min3, max3),
     camera_to_base=(4, 4) array, approach_cone=(direction3, max_angle), labels=(N,) ints.
     """
     pts = _points(points)
@@ -182,7 +182,7 @@ def build_request(points, request_id: str = "", **options) -> Any:
 
 def _fill_options(opt: Any, options: dict) -> None:
     for name in ("max_grasps", "min_score", "collision_check", "return_occupancy", "seed", "max_opening",
-                 "target_label", "timeout_ms"):
+                 "width_margin", "target_label", "timeout_ms"):
         if name in options and options[name] is not None:
             setattr(opt, name, options.pop(name))
     ws = options.pop("workspace", None)

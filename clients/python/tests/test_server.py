@@ -25,6 +25,25 @@ def test_three_transports_return_identical_grasps(server):
         assert 0.0 <= grasp.width <= 0.1
 
 
+def test_width_margin_opens_the_grasps_on_every_transport(server):
+    # Without the collision check the same grasps come back; only their widths change.
+    cloud, opts = table_scene(), dict(max_grasps=20, seed=3, collision_check=False)
+    raw = HttpClient(server["http"]).plan(cloud, width_margin=0.0, **opts)
+    with GrpcClient(server["grpc"]) as g:
+        grpc = g.plan(cloud, width_margin=0.02, **opts)
+    with zenoh_client(server["zenoh"]) as z:
+        zen = z.plan(cloud, width_margin=0.02, **opts)
+    http = HttpClient(server["http"]).plan(cloud, width_margin=0.02, **opts)
+    assert len(raw.grasps) > 0
+    for wide in (grpc, zen, http):
+        np.testing.assert_allclose([g.score for g in wide.grasps], [g.score for g in raw.grasps], rtol=1e-6)
+        expected = [min(g.width + 0.02, max(0.1, g.width)) for g in raw.grasps]
+        np.testing.assert_allclose([g.width for g in wide.grasps], expected, atol=1e-6)
+    with pytest.raises(PlanError) as err:
+        HttpClient(server["http"]).plan(cloud, width_margin=0.5)
+    assert err.value.code == "invalid_argument" and "width_margin" in str(err.value)
+
+
 def test_occupancy_is_returned_on_request(server):
     res = HttpClient(server["http"]).plan(table_scene(), max_grasps=5, return_occupancy=True)
     info = HttpClient(server["http"]).model_info()
