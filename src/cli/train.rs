@@ -18,7 +18,8 @@ pub struct Options {
     /// `validation.csv`, `run.json`, `curves.png`.
     #[arg(long, default_value = "checkpoints/cpu-full")]
     pub run_dir: PathBuf,
-    /// Only draw `RUN_DIR/curves.png` from the run's CSV logs, then exit.
+    /// Only draw `RUN_DIR/curves.png` from the run's CSV logs and print the
+    /// final losses (mean of the last 50 steps), then exit.
     #[arg(long)]
     pub plot: bool,
     /// Only write the checkpoint's weights to this file (compact, f16), then exit.
@@ -117,8 +118,15 @@ pub struct Options {
 pub fn run(args: Args) -> anyhow::Result<()> {
     let args = *args.options;
     if args.plot {
-        let out = crate::train::curves::plot_run(&args.run_dir, None)?;
+        use crate::train::curves::{FINAL_LOSS_STEPS, final_losses, plot_run};
+        let out = plot_run(&args.run_dir, None)?;
         println!("wrote {}", out.display());
+        let (first, last, means) = final_losses(&args.run_dir, FINAL_LOSS_STEPS)?;
+        let terms: Vec<String> = means.iter().map(|(n, v)| format!("{n} {v:.4}")).collect();
+        println!(
+            "final losses (mean of steps {first}–{last}): {}",
+            terms.join(", ")
+        );
         return Ok(());
     }
     if let Some(weights) = &args.fixed_scene_ap {
