@@ -121,10 +121,16 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         use crate::train::curves::{FINAL_LOSS_STEPS, final_losses, plot_run};
         let out = plot_run(&args.run_dir, None)?;
         println!("wrote {}", out.display());
-        let (first, last, means) = final_losses(&args.run_dir, FINAL_LOSS_STEPS)?;
-        let terms: Vec<String> = means.iter().map(|(n, v)| format!("{n} {v:.4}")).collect();
+        let last = final_losses(&args.run_dir, FINAL_LOSS_STEPS)?;
+        let terms: Vec<String> = last
+            .means
+            .iter()
+            .map(|(n, v)| format!("{n} {v:.4}"))
+            .collect();
         println!(
-            "final losses (mean of steps {first}–{last}): {}",
+            "final losses (mean of steps {}–{}): {}",
+            last.first_step,
+            last.last_step,
             terms.join(", ")
         );
         return Ok(());

@@ -54,20 +54,30 @@ pub fn plot_run(dir: &Path, out: Option<&Path>) -> anyhow::Result<PathBuf> {
 /// Steps the final losses average over.
 pub const FINAL_LOSS_STEPS: usize = 50;
 
-/// The plotted loss terms of `dir/losses.csv` averaged over its last `steps`
-/// rows: `(first step, last step, [(term, mean)])`.
-pub fn final_losses(dir: &Path, steps: usize) -> anyhow::Result<(f64, f64, Vec<(String, f64)>)> {
+/// Loss terms averaged over the last rows of a run's log.
+pub struct FinalLosses {
+    pub first_step: f64,
+    pub last_step: f64,
+    /// `(term, mean)` for each plotted term.
+    pub means: Vec<(String, f64)>,
+}
+
+/// The plotted loss terms of `dir/losses.csv` averaged over its last `steps` rows.
+pub fn final_losses(dir: &Path, steps: usize) -> anyhow::Result<FinalLosses> {
     let losses = read_series(&dir.join("losses.csv"))?;
-    let mut range = (f64::NAN, f64::NAN);
-    let mut means = Vec::new();
+    let mut out = FinalLosses {
+        first_step: f64::NAN,
+        last_step: f64::NAN,
+        means: Vec::new(),
+    };
     for s in losses.iter().filter(|s| PLOTTED.contains(&s.name.as_str())) {
         let tail = &s.points[s.points.len().saturating_sub(steps)..];
         anyhow::ensure!(!tail.is_empty(), "{}: no loss rows", dir.display());
-        range = (tail[0].0, tail[tail.len() - 1].0);
+        (out.first_step, out.last_step) = (tail[0].0, tail[tail.len() - 1].0);
         let mean = tail.iter().map(|p| p.1).sum::<f64>() / tail.len() as f64;
-        means.push((s.name.clone(), mean));
+        out.means.push((s.name.clone(), mean));
     }
-    Ok((range.0, range.1, means))
+    Ok(out)
 }
 
 #[cfg(test)]
@@ -94,8 +104,9 @@ mod tests {
         let out = plot_run(&dir, None).unwrap();
         assert_eq!(out, dir.join("curves.png"));
         assert!(std::fs::metadata(&out).unwrap().len() > 1000);
-        let (first, last, means) = final_losses(&dir, 4).unwrap();
-        assert_eq!((first, last), (27.0, 30.0));
+        let last4 = final_losses(&dir, 4).unwrap();
+        assert_eq!((last4.first_step, last4.last_step), (27.0, 30.0));
+        let means = last4.means;
         let total = means.iter().find(|(n, _)| n == "total").unwrap().1;
         let expected = (27..=30).map(|s| 10.0 / s as f64).sum::<f64>() / 4.0;
         assert!((total - expected).abs() < 1e-6, "{total} vs {expected}");
