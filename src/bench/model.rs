@@ -6,14 +6,13 @@
 use std::collections::BTreeMap;
 use std::time::Instant;
 
-use rand::SeedableRng;
-use rand::seq::IndexedRandom;
 use serde::Serialize;
 
 use crate::bench::floor::Floor;
 use crate::bench::process;
 use crate::bench::stats::{Summary, median};
 use crate::geometry::Point3;
+use crate::geometry::workspace::sample_points;
 use crate::model::GraspNet;
 use crate::model::flops::ASSUMED_QUERIES_PER_POINT;
 
@@ -42,18 +41,6 @@ pub struct ModelRun {
     pub rss_mb: Option<f64>,
 }
 
-/// `cloud` sampled without replacement to at most `n` points (seeded), as the
-/// service's preprocessing does before the model.
-pub fn sample(cloud: &[Point3], n: usize, seed: u64) -> Vec<Point3> {
-    if cloud.len() <= n {
-        return cloud.to_vec();
-    }
-    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
-    let mut picked: Vec<Point3> = cloud.choose_multiple(&mut rng, n).copied().collect();
-    picked.sort_by(|a, b| a.z.total_cmp(&b.z).then(a.x.total_cmp(&b.x)));
-    picked
-}
-
 /// Runs `runs` forwards (after one warm-up) of `batch` copies of `cloud`.
 pub fn run(
     net: &GraspNet,
@@ -62,7 +49,8 @@ pub fn run(
     batch: usize,
     runs: usize,
 ) -> anyhow::Result<ModelRun> {
-    let sampled = sample(cloud, net.config().num_points, 0);
+    // Sampled as the service's preprocessing does before the model.
+    let sampled = sample_points(cloud, net.config().num_points, 0);
     let clouds: Vec<&[Point3]> = vec![sampled.as_slice(); batch.max(1)];
     // The forwards are seeded, so the warm-up's query voxels are every run's.
     let warm_up = net.infer(&clouds, 0)?;
@@ -112,16 +100,6 @@ mod tests {
     use super::*;
     use crate::bench::floor;
     use crate::model::{Config, synthetic};
-
-    #[test]
-    fn sampling_keeps_small_clouds_and_is_seeded() {
-        let cloud = synthetic::table_scene(500, 1);
-        assert_eq!(sample(&cloud, 1000, 0), cloud);
-        let a = sample(&cloud, 100, 7);
-        assert_eq!(a.len(), 100);
-        assert_eq!(a, sample(&cloud, 100, 7));
-        assert!(a.iter().all(|p| cloud.contains(p)));
-    }
 
     #[test]
     fn tiny_model_run_reports_stages_and_floor() {

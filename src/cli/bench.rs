@@ -40,6 +40,7 @@ use crate::bench::process;
 use crate::bench::server::{self as bench_server, InProcess};
 use crate::bench::transport::{Client, HttpBody, Payload, Transport};
 use crate::geometry::Point3;
+use crate::geometry::workspace::sample_points;
 use crate::model::flops::ASSUMED_QUERIES_PER_POINT;
 use crate::model::{Config, GraspNet, synthetic};
 use crate::service::config::Config as ServerConfig;
@@ -282,7 +283,7 @@ fn weights_file(args: &Args) -> Option<PathBuf> {
 /// Query voxels per grasp point on the benchmark cloud of `points` points:
 /// the FLOP estimate's one count that depends on the weights.
 fn measured_queries_per_point(net: &GraspNet, points: usize) -> anyhow::Result<f64> {
-    let cloud = model_bench::sample(
+    let cloud = sample_points(
         &synthetic::table_scene(points, 0),
         net.config().num_points,
         0,

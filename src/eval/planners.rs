@@ -2,7 +2,7 @@
 //! grasp files, and (through [`GraspSource`]) any in-process planner such as
 //! the model.
 
-use crate::geometry::workspace::sample_indices;
+use crate::geometry::workspace::sample_points;
 use crate::geometry::{Isometry3, Point3, Vector3};
 use crate::grasp::collision::TablePlane;
 use crate::grasp::views::{
@@ -280,10 +280,7 @@ impl GraspSource for ModelPlanner<'_> {
             view.view_index
         );
         let seed = self.seed ^ ((view.scene_index as u64) << 20) ^ view.view_index as u64;
-        let sampled: Vec<Point3> = sample_indices(points.len(), self.net.config().num_points, seed)
-            .iter()
-            .map(|&i| points[i])
-            .collect();
+        let sampled = sample_points(points, self.net.config().num_points, seed);
         let mut inference = self
             .net
             .infer(&[&sampled], seed)?

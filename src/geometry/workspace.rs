@@ -218,6 +218,14 @@ pub fn sample_indices(available: usize, wanted: usize, seed: u64) -> Vec<usize> 
     sample_indices_with(available, wanted, &mut seeded(seed, 2))
 }
 
+/// The points at [`sample_indices`]`(points.len(), wanted, seed)`.
+pub fn sample_points(points: &[Point3], wanted: usize, seed: u64) -> Vec<Point3> {
+    sample_indices(points.len(), wanted, seed)
+        .iter()
+        .map(|&i| points[i])
+        .collect()
+}
+
 /// [`sample_indices`] drawing from `rng` (training carries one RNG through
 /// a whole run).
 pub fn sample_indices_with(available: usize, wanted: usize, rng: &mut impl Rng) -> Vec<usize> {
