@@ -159,7 +159,10 @@ impl ViewJudge<'_> {
         {
             return (Outcome::HitsClutter, FAILED);
         }
-        if self.collider.collides_with_objects(&gripper, &boxes, None) {
+        if self
+            .collider
+            .collides_with_object(&gripper, &boxes, object_id)
+        {
             return (Outcome::HitsTarget, FAILED);
         }
         if self.collider.is_empty(&gripper) {

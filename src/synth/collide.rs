@@ -170,9 +170,30 @@ impl SceneCollider {
         boxes: &[(Isometry3, Vector3); 3],
         skip: Option<u16>,
     ) -> bool {
+        self.collides_with_any(gripper, boxes, |id| Some(id) != skip)
+    }
+
+    /// Whether the gripper's fingers or palm meet object `id` (the others and
+    /// the table ignored).
+    pub fn collides_with_object(
+        &self,
+        gripper: &GripperPose,
+        boxes: &[(Isometry3, Vector3); 3],
+        id: u16,
+    ) -> bool {
+        self.collides_with_any(gripper, boxes, |other| other == id)
+    }
+
+    /// Whether the gripper meets any object whose id passes `tested`.
+    fn collides_with_any(
+        &self,
+        gripper: &GripperPose,
+        boxes: &[(Isometry3, Vector3); 3],
+        tested: impl Fn(u16) -> bool,
+    ) -> bool {
         let (gc, gr) = gripper.bounding_sphere();
         for object in &self.objects {
-            if Some(object.id) == skip {
+            if !tested(object.id) {
                 continue;
             }
             let reach = gr + object.radius;
@@ -302,6 +323,13 @@ pub(crate) mod tests {
         assert!(c.collides(&top_down(0.03, 0.02), None));
         // The same gripper ignoring the box (its own object) is free.
         assert!(!c.collides(&top_down(0.03, 0.02), Some(1)));
+        // Testing only the box finds it; testing only another id does not.
+        let g = top_down(0.03, 0.02);
+        let boxes = g.part_boxes();
+        assert!(c.collides_with_object(&g, &boxes, 1));
+        assert!(!c.collides_with_object(&g, &boxes, 2));
+        let free = top_down(0.06, 0.02);
+        assert!(!c.collides_with_object(&free, &free.part_boxes(), 1));
     }
 
     #[test]
