@@ -30,7 +30,8 @@ pub const DEFAULT_MIN_POINTS: usize = 64;
 pub const NMS_TRANSLATION: f32 = 0.03;
 pub const NMS_ROTATION: f32 = std::f32::consts::PI / 6.0;
 /// Default [`PlanOptions::width_margin`] (m): the smallest margin within 0.1
-/// AP of the best on the validation scenes (README "The width margin").
+/// AP of the best on the validation scenes (README "The width margin and the
+/// weight choice").
 pub const DEFAULT_WIDTH_MARGIN: f32 = 0.02;
 /// The pre-grasp pose sits this far back along the approach (m).
 pub const PRE_GRASP_OFFSET: f32 = 0.1;
