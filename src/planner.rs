@@ -33,6 +33,8 @@ pub const NMS_ROTATION: f32 = std::f32::consts::PI / 6.0;
 /// AP of the best on the validation scenes (README "The width margin and the
 /// weight choice").
 pub const DEFAULT_WIDTH_MARGIN: f32 = 0.02;
+/// The width margins a request (or `occugrasp eval`) may ask for (m).
+pub const WIDTH_MARGIN_RANGE: std::ops::RangeInclusive<f32> = 0.0..=MAX_WIDTH;
 /// The pre-grasp pose sits this far back along the approach (m).
 pub const PRE_GRASP_OFFSET: f32 = 0.1;
 /// The palm face sits this far behind the grasp point (graspnet-spec §1.4 (b)).

@@ -86,7 +86,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         "--width-margin applies to --planner model only"
     );
     anyhow::ensure!(
-        (0.0..=crate::grasp::MAX_WIDTH).contains(&args.width_margin),
+        crate::planner::WIDTH_MARGIN_RANGE.contains(&args.width_margin),
         "--width-margin must lie in [0, {}] m",
         crate::grasp::MAX_WIDTH
     );

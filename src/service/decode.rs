@@ -17,7 +17,7 @@ use crate::geometry::{Isometry3, Matrix3, Point3, UnitQuaternion, Vector3};
 use crate::grasp::MAX_WIDTH;
 use crate::planner::{
     ApproachCone, DEFAULT_MAX_GRASPS, DEFAULT_WIDTH_MARGIN, MAX_GRASPS_LIMIT, PlanInput,
-    PlanOptions,
+    PlanOptions, WIDTH_MARGIN_RANGE,
 };
 use crate::service::ServiceError;
 use crate::service::proto;
@@ -331,7 +331,7 @@ pub fn decode_options(options: proto::PlanOptions) -> Result<PlanOptions> {
     }
     let width_margin = match options.width_margin {
         None => DEFAULT_WIDTH_MARGIN,
-        Some(m) if (0.0..=MAX_WIDTH).contains(&m) => m,
+        Some(m) if WIDTH_MARGIN_RANGE.contains(&m) => m,
         Some(m) => {
             return invalid(format!(
                 "width_margin must be in 0..={MAX_WIDTH} metres, got {m}"

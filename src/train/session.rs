@@ -61,6 +61,7 @@ fn model_config(args: &Options) -> anyhow::Result<Config> {
         grasp_crop: args.grasp_crop,
         ..Config::preset(&args.preset)?.with_variant(variant)
     };
+    // Before the (slow) data opening; `GraspNet::new` checks it again.
     config.validate()?;
     Ok(config)
 }
