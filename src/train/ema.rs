@@ -4,8 +4,9 @@
 //! Training is batch 1, so the weights a checkpoint happens to catch are one
 //! sample's update away from their neighbours: on 384 test views a run's AP
 //! moves by up to 2 between checkpoints a few hundred steps apart. The average
-//! `w̄ ← d·w̄ + (1 − d)·w` after every update spans the last ~1/(1 − d) steps and
-//! is the model to evaluate and ship. It never feeds back into training, so it
+//! `w̄ ← d·w̄ + (1 − d)·w` after every update spans the last ~1/(1 − d) steps,
+//! a candidate to evaluate beside single checkpoints (in session 6 it did not
+//! beat them: README). It never feeds back into training, so it
 //! is not part of a run's identity: it lives in the checkpoint (`ema.<name>`),
 //! and `occugrasp train --export --ema` writes it as a weight file. Every
 //! parameter is averaged, batch-norm running statistics included.
