@@ -203,7 +203,12 @@ fn query_row_benches(c: &mut Criterion) {
 
 fn set_abstraction_bench(c: &mut Criterion) {
     let cfg = Config::cpu();
-    let encoder = ShapeEncoder::new(&Builder::new(0, DType::F32), &cfg.set_abstraction).unwrap();
+    let encoder = ShapeEncoder::new(
+        &Builder::new(0, DType::F32),
+        &cfg.set_abstraction,
+        cfg.group_all_at_origin,
+    )
+    .unwrap();
     let (regions, n0) = (cfg.num_grasp_points, cfg.shape_points);
     let mut r = rng(8);
     let local: Vec<Point3> = (0..regions * n0)

@@ -40,6 +40,11 @@ pub struct Options {
     /// Continue from `RUN_DIR/last.safetensors` (same settings required).
     #[arg(long)]
     pub resume: bool,
+    /// Start a new run from another run's checkpoint: its weights, optimizer
+    /// state, step and RNG, under this run's settings (the tensors must
+    /// match). Ignored once `RUN_DIR` has a checkpoint of its own.
+    #[arg(long, value_name = "CHECKPOINT")]
+    pub warm_start: Option<PathBuf>,
     /// Model preset (`cpu`, `paper`, `tiny`).
     #[arg(long, default_value = "cpu")]
     pub preset: String,
@@ -50,6 +55,11 @@ pub struct Options {
     /// experiment beside the paper's model; part of the run's config).
     #[arg(long)]
     pub grasp_crop: bool,
+    /// Full variant: the shape encoder's last layer groups all points about
+    /// the grasp point (PointNet++'s group-all), so the shape feature sees
+    /// the shape's position in the gripper frame (part of the run's config).
+    #[arg(long)]
+    pub group_all_at_origin: bool,
     /// Training dataset directories (`occugrasp synth` output).
     #[arg(long, num_args = 1.., default_value = "data/train")]
     pub data: Vec<PathBuf>,

@@ -138,6 +138,16 @@ pub struct Config {
     /// Off in every preset; files written before it existed read as off.
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub grasp_crop: bool,
+    /// Full variant only: the last set-abstraction layer (one centre) is
+    /// PointNet++'s group-all layer about the region's origin, the grasp
+    /// point, so the shape feature knows where the shape lies in the gripper
+    /// frame. Off, that layer centres on the first shape point and every
+    /// coordinate the encoder sees is relative to a shape point: the shape
+    /// feature is then blind to the grasp point's offset from the shape
+    /// (README, session 8). Off in every preset so that older runs resume;
+    /// files written before it existed read as off.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub group_all_at_origin: bool,
     /// In-plane angles and depths of the grasp decoder.
     pub num_angles: usize,
     pub num_depths: usize,
@@ -207,6 +217,7 @@ impl Config {
             crop_neighbours: 16,
             crop_mlp: vec![256, 256],
             grasp_crop: false,
+            group_all_at_origin: false,
             num_angles: 12,
             num_depths: 4,
         }
@@ -423,6 +434,12 @@ impl Config {
         anyhow::ensure!(
             !self.grasp_crop || self.variant == Variant::Full,
             "grasp_crop adds the crop to the full variant's feature; no_occupancy always uses it"
+        );
+        anyhow::ensure!(
+            !self.group_all_at_origin
+                || (self.variant == Variant::Full
+                    && self.set_abstraction.last().is_some_and(|l| l.centres == 1)),
+            "group_all_at_origin needs the full variant's shape encoder with one centre in its last layer"
         );
         anyhow::ensure!(
             self.cylinder_min < self.cylinder_max && self.cylinder_radius > 0.0,

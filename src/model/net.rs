@@ -240,7 +240,11 @@ impl GraspNet {
                 &[c.occupancy_hidden, 1],
                 false,
             )?);
-            shape = Some(ShapeEncoder::new(&root.pp("shape"), &c.set_abstraction)?);
+            shape = Some(ShapeEncoder::new(
+                &root.pp("shape"),
+                &c.set_abstraction,
+                c.group_all_at_origin,
+            )?);
             refine = Some(Mlp::new(
                 &root.pp("refine"),
                 c.shape_feature_channels(),

@@ -12,7 +12,10 @@
 //! after refinement turns it) the query voxel nearest the grasp point does.
 //! Set-abstraction centres are the first `centres` points of the previous
 //! layer (a prefix of an FPS order is itself an FPS), neighbours the first
-//! hits within the radius in that order, padded with the first hit. The key
+//! hits within the radius in that order, padded with the first hit. With
+//! `group_all_at_origin` the last layer's one centre is the region origin
+//! instead (PointNet++'s group-all layer), so its input carries the shape's
+//! position in the gripper frame. The key
 //! points are the first `key_points` of the selection (the paper samples them
 //! at random; an FPS prefix is spread the same way and needs no RNG).
 //!
@@ -120,10 +123,11 @@ pub fn select_shape_points(
 pub struct ShapeEncoder {
     pub layers: Vec<Mlp>,
     spec: Vec<SetAbstraction>,
+    group_all_at_origin: bool,
 }
 
 impl ShapeEncoder {
-    pub fn new(b: &Builder, spec: &[SetAbstraction]) -> Result<Self> {
+    pub fn new(b: &Builder, spec: &[SetAbstraction], group_all_at_origin: bool) -> Result<Self> {
         let mut layers = Vec::with_capacity(spec.len());
         let mut c = 0;
         for (i, l) in spec.iter().enumerate() {
@@ -138,6 +142,7 @@ impl ShapeEncoder {
         Ok(Self {
             layers,
             spec: spec.to_vec(),
+            group_all_at_origin,
         })
     }
 
@@ -147,7 +152,9 @@ impl ShapeEncoder {
         let mut points: Vec<Point3> = local.to_vec();
         let mut n = n0;
         let mut features: Option<Tensor> = None;
-        for (mlp, l) in self.layers.iter().zip(&self.spec) {
+        let last = self.layers.len().saturating_sub(1);
+        for (layer, (mlp, l)) in self.layers.iter().zip(&self.spec).enumerate() {
+            let at_origin = self.group_all_at_origin && layer == last;
             let m = l.centres.min(n);
             let k = l.neighbours;
             let r2 = l.radius * l.radius;
@@ -155,15 +162,22 @@ impl ShapeEncoder {
             let mut rel = Vec::with_capacity(regions * m * k * 3);
             let mut centres = Vec::with_capacity(regions * m);
             let mut hits = Vec::with_capacity(k);
+            let origin = [Point3::origin()];
             for s in 0..regions {
                 let pts = &points[s * n..(s + 1) * n];
-                for c in &pts[..m] {
+                let layer_centres = if at_origin { &origin[..] } else { &pts[..m] };
+                for c in layer_centres {
                     hits.clear();
-                    for (i, p) in pts.iter().enumerate() {
-                        if (p - c).norm_squared() <= r2 {
-                            hits.push(i);
-                            if hits.len() == k {
-                                break;
+                    if at_origin {
+                        // Group-all: every point, whatever its distance.
+                        hits.extend(0..k.min(n));
+                    } else {
+                        for (i, p) in pts.iter().enumerate() {
+                            if (p - c).norm_squared() <= r2 {
+                                hits.push(i);
+                                if hits.len() == k {
+                                    break;
+                                }
                             }
                         }
                     }
@@ -238,4 +252,59 @@ pub fn crop_grasp_points(
         offset += pts.len();
     }
     (idx, rel)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::config::Config;
+    use crate::model::params::Builder;
+
+    /// The encoder's output for one region and the same region shifted.
+    fn shifted_pair(group_all_at_origin: bool) -> Result<(Vec<f32>, Vec<f32>)> {
+        let config = Config::tiny();
+        let encoder = ShapeEncoder::new(
+            &Builder::new(4, DType::F32),
+            &config.set_abstraction,
+            group_all_at_origin,
+        )?;
+        let n = config.shape_points;
+        let region: Vec<Point3> = (0..n)
+            .map(|i| {
+                let t = i as f32 / n as f32;
+                Point3::new(0.3 * t, (7.0 * t).sin() * 0.4, (5.0 * t).cos() * 0.3)
+            })
+            .collect();
+        let offset = crate::geometry::Vector3::new(0.2, -0.3, 0.1);
+        let shifted: Vec<Point3> = region.iter().map(|p| p + offset).collect();
+        let out = |pts: &[Point3]| -> Result<Vec<f32>> {
+            encoder
+                .forward(pts, n, DType::F32)?
+                .flatten_all()?
+                .to_vec1()
+        };
+        Ok((out(&region)?, out(&shifted)?))
+    }
+
+    #[test]
+    fn group_all_at_origin_sees_where_the_shape_lies_in_the_gripper_frame() -> Result<()> {
+        // Centred on its own points, the encoder cannot tell a shape from the
+        // same shape moved relative to the grasp point.
+        let (a, b) = shifted_pair(false)?;
+        let largest = a
+            .iter()
+            .zip(&b)
+            .map(|(x, y)| (x - y).abs())
+            .fold(0f32, f32::max);
+        assert!(largest < 1e-5, "differs by {largest}");
+        // Grouped about the origin, it can.
+        let (a, b) = shifted_pair(true)?;
+        let largest = a
+            .iter()
+            .zip(&b)
+            .map(|(x, y)| (x - y).abs())
+            .fold(0f32, f32::max);
+        assert!(largest > 1e-3, "differs by only {largest}");
+        Ok(())
+    }
 }

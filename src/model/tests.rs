@@ -48,6 +48,7 @@ fn batch_of_four_equals_four_single_runs() -> anyhow::Result<()> {
     let configs = [
         Config::tiny(),
         tiny_with_grasp_crop(),
+        tiny_with_group_all_at_origin(),
         Config::tiny().with_variant(Variant::NoOccupancy),
     ];
     for config in configs {
@@ -162,6 +163,47 @@ fn grasp_crop_widens_the_grasp_head_and_survives_a_weight_file() -> anyhow::Resu
     };
     let err = GraspNet::new(bad, 0).unwrap_err().to_string();
     assert!(err.contains("grasp_crop"), "{err}");
+    Ok(())
+}
+
+#[test]
+fn group_all_at_origin_keeps_the_weights_and_survives_a_weight_file() -> anyhow::Result<()> {
+    let plain = GraspNet::new(Config::tiny(), 9)?;
+    let net = GraspNet::new(tiny_with_group_all_at_origin(), 9)?;
+    let shapes = |n: &GraspNet| -> Vec<(String, Vec<usize>)> {
+        n.vars()
+            .iter()
+            .map(|(k, v)| (k.clone(), v.as_tensor().dims().to_vec()))
+            .collect()
+    };
+    assert_eq!(
+        shapes(&net),
+        shapes(&plain),
+        "same tensors: a run can switch"
+    );
+
+    let dir = std::env::temp_dir().join(format!("occugrasp-origin-test-{}", std::process::id()));
+    std::fs::create_dir_all(&dir)?;
+    let path = dir.join("origin.safetensors");
+    net.save(&path)?;
+    let loaded = GraspNet::load(&path)?;
+    assert!(loaded.config().group_all_at_origin);
+    let c = &clouds(1)[0];
+    assert_same(&net.infer(&[c], 1)?[0], &loaded.infer(&[c], 1)?[0], 0.0);
+    std::fs::remove_dir_all(&dir)?;
+
+    // Configs without the field (every file written before it) read as off.
+    let json = serde_json::to_value(Config::tiny())?;
+    assert!(json.get("group_all_at_origin").is_none());
+    let parsed: Config = serde_json::from_value(json)?;
+    assert!(!parsed.group_all_at_origin);
+
+    let bad = Config {
+        group_all_at_origin: true,
+        ..Config::tiny().with_variant(Variant::NoOccupancy)
+    };
+    let err = GraspNet::new(bad, 0).unwrap_err().to_string();
+    assert!(err.contains("group_all_at_origin"), "{err}");
     Ok(())
 }
 
@@ -294,6 +336,14 @@ fn tiny_with_grasp_crop() -> Config {
     }
 }
 
+/// The tiny full variant whose shape encoder groups all about the grasp point.
+fn tiny_with_group_all_at_origin() -> Config {
+    Config {
+        group_all_at_origin: true,
+        ..Config::tiny()
+    }
+}
+
 #[test]
 fn full_training_forward_gradients_match_finite_differences() -> anyhow::Result<()> {
     let probes = [
@@ -327,6 +377,18 @@ fn grasp_crop_training_forward_gradients_match_finite_differences() -> anyhow::R
         "grasp.0.weight",
     ];
     check_gradients(tiny_with_grasp_crop(), &probes)
+}
+
+#[test]
+fn group_all_at_origin_training_forward_gradients_match_finite_differences() -> anyhow::Result<()> {
+    let probes = [
+        "shape.sa1.0.weight",
+        "shape.sa4.0.weight",
+        "shape.sa4.0.bias",
+        "refine.0.weight",
+        "grasp.0.weight",
+    ];
+    check_gradients(tiny_with_group_all_at_origin(), &probes)
 }
 
 /// Backward against central finite differences on three elements of each probe.

@@ -59,6 +59,7 @@ fn model_config(args: &Options) -> anyhow::Result<Config> {
     let variant: Variant = args.variant.parse()?;
     let config = Config {
         grasp_crop: args.grasp_crop,
+        group_all_at_origin: args.group_all_at_origin,
         ..Config::preset(&args.preset)?.with_variant(variant)
     };
     // Before the (slow) data opening; `GraspNet::new` checks it again.
@@ -89,7 +90,7 @@ fn run_identity(args: &Options, config: &Config, set: &TrainSet) -> serde_json::
             })
         })
         .collect();
-    serde_json::json!({
+    let mut identity = serde_json::json!({
         "config": config,
         "data": data,
         "objects": args.objects,
@@ -100,7 +101,12 @@ fn run_identity(args: &Options, config: &Config, set: &TrainSet) -> serde_json::
         "max_queries": args.max_queries,
         "augment": !args.no_augment,
         "loss_weights": loss_weights(args),
-    })
+    });
+    // Only warm-started runs name their start: older runs' identities stay as written.
+    if let Some(from) = &args.warm_start {
+        identity["warm_start"] = serde_json::json!(from);
+    }
+    identity
 }
 
 /// Appends this stretch to `run.json` (created with the settings).
@@ -196,6 +202,7 @@ pub fn run(args: &Options) -> anyhow::Result<()> {
         prefetch: args.prefetch,
         progress_bar: !args.no_progress,
         run: identity.clone(),
+        warm_start: args.warm_start.clone(),
         ema_decay: args.ema_decay,
     };
     let loader_set = set.clone();

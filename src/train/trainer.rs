@@ -65,6 +65,10 @@ pub struct LoopSettings {
     pub progress_bar: bool,
     /// The run's settings; stored in checkpoints, and a resumed run must match.
     pub run: serde_json::Value,
+    /// A new run starts from this checkpoint of another run (weights,
+    /// optimizer, step, RNG, wall time) instead of its seed; its settings
+    /// may differ, its tensors may not. Unused when resuming an own checkpoint.
+    pub warm_start: Option<PathBuf>,
     /// Keep a moving average of the weights with this decay (in the
     /// checkpoint; not part of `run`: it never changes the training).
     pub ema_decay: Option<f64>,
@@ -107,22 +111,35 @@ pub fn train<O: Objective>(
     let mut rng = loader::step_rng(settings.seed, loader::TRAINER_STREAM);
     let (mut step, mut previous_wall) = (0u64, 0f64);
     let mut saved_ema = BTreeMap::new();
-    if resume && settings.checkpoint.exists() {
-        let saved = checkpoint::load(&settings.checkpoint)?;
+    let own = resume && settings.checkpoint.exists();
+    let start_from = if own {
+        Some(&settings.checkpoint)
+    } else {
+        settings.warm_start.as_ref()
+    };
+    if let Some(path) = start_from {
+        let saved = checkpoint::load(path)?;
         anyhow::ensure!(
-            saved.meta.run == settings.run,
+            !own || saved.meta.run == settings.run,
             "{} was written by a run with other settings:\n  saved: {}\n  now:   {}",
-            settings.checkpoint.display(),
+            path.display(),
             saved.meta.run,
             settings.run
         );
-        checkpoint::restore_params(&vars, &saved.params)?;
+        checkpoint::restore_params(&vars, &saved.params)
+            .with_context(|| format!("starting from {}", path.display()))?;
         adam.load_state(saved.moments)?;
         rng = saved.meta.rng.restore()?;
         step = saved.meta.step;
         previous_wall = saved.meta.wall_seconds;
         saved_ema = saved.ema;
-        tracing::info!(step, "resumed from {}", settings.checkpoint.display());
+        anyhow::ensure!(
+            own || step < settings.steps,
+            "{} is at step {step}, not before --steps {}",
+            path.display(),
+            settings.steps
+        );
+        tracing::info!(step, own, "started from {}", path.display());
     } else if resume {
         tracing::info!(
             "no checkpoint at {}; starting fresh",
@@ -413,6 +430,7 @@ mod tests {
             prefetch: 2,
             progress_bar: false,
             run: serde_json::json!({"test": true}),
+            warm_start: None,
             ema_decay: Some(0.8),
         }
     }
@@ -485,6 +503,64 @@ mod tests {
             total(&straight_losses),
             "logs match step for step"
         );
+        std::fs::remove_dir_all(base).unwrap();
+    }
+
+    #[test]
+    fn a_warm_start_continues_another_runs_state_under_new_settings() {
+        let base =
+            std::env::temp_dir().join(format!("occugrasp-trainer-warm-{}", std::process::id()));
+        let (straight_dir, from_dir, warm_dir) =
+            (base.join("straight"), base.join("from"), base.join("warm"));
+        let mut straight = Linear::new();
+        train(
+            &mut straight,
+            &settings(&straight_dir, 9),
+            5,
+            prepare,
+            None,
+            false,
+        )
+        .unwrap();
+        train(
+            &mut Linear::new(),
+            &settings(&from_dir, 5),
+            5,
+            prepare,
+            None,
+            false,
+        )
+        .unwrap();
+        // Other settings, the other run's checkpoint: it goes on from step 5.
+        let warm = LoopSettings {
+            run: serde_json::json!({"test": "warm"}),
+            warm_start: Some(from_dir.join("last.safetensors")),
+            ..settings(&warm_dir, 9)
+        };
+        let mut model = Linear::new();
+        let summary = train(&mut model, &warm, 5, prepare, None, true).unwrap();
+        assert_eq!((summary.first_step, summary.last_step), (5, 9));
+        assert_eq!(
+            weights(&model),
+            weights(&straight),
+            "same state, same steps"
+        );
+        let logged = super::super::log::read_series(&warm_dir.join("losses.csv")).unwrap();
+        let steps: Vec<f64> = logged[0].points.iter().map(|p| p.0).collect();
+        assert_eq!(steps, [6.0, 7.0, 8.0, 9.0], "its log holds its own steps");
+        // Resuming the warm-started run uses its own checkpoint.
+        let on = LoopSettings {
+            steps: 11,
+            ..warm.clone()
+        };
+        let summary = train(&mut Linear::new(), &on, 5, prepare, None, true).unwrap();
+        assert_eq!((summary.first_step, summary.last_step), (9, 11));
+        // A start that is not before the target is refused.
+        let late = LoopSettings {
+            warm_start: Some(from_dir.join("last.safetensors")),
+            ..settings(&base.join("late"), 5)
+        };
+        assert!(train(&mut Linear::new(), &late, 5, prepare, None, true).is_err());
         std::fs::remove_dir_all(base).unwrap();
     }
 
