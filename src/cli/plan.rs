@@ -7,10 +7,10 @@ use std::path::PathBuf;
 
 use anyhow::{Context, bail};
 
-use crate::planner::{GraspModel, PlanInput, PlanOptions, Planner};
+use crate::planner::{GraspModel, PlanInput, Planner};
 use crate::service::config::ModelConfig;
-use crate::service::decode::CloudFile;
-use crate::service::{core, json, server};
+use crate::service::decode::{CloudFile, decode_options};
+use crate::service::{core, json, proto, server};
 
 /// Arguments of `occugrasp plan`.
 #[derive(Debug, clap::Args)]
@@ -32,6 +32,13 @@ pub struct Args {
     /// Drop grasps scoring below this.
     #[arg(long)]
     pub min_score: Option<f32>,
+    /// Drop grasps wider than the gripper opens (m).
+    #[arg(long)]
+    pub max_opening: Option<f32>,
+    /// Open every grasp this much wider than the model's width (m, 0..=0.1)
+    /// [default: the service's 0.02].
+    #[arg(long)]
+    pub width_margin: Option<f32>,
     /// In-process only: model weights [default: models/occugrasp-cpu.safetensors].
     #[arg(long, env = "OCCUGRASP_WEIGHTS")]
     pub weights: Option<PathBuf>,
@@ -71,8 +78,14 @@ fn remote(
         args.seed,
         !args.no_collision_check
     );
-    if let Some(min_score) = args.min_score {
-        endpoint.push_str(&format!("&min_score={min_score}"));
+    for (name, value) in [
+        ("min_score", args.min_score),
+        ("max_opening", args.max_opening),
+        ("width_margin", args.width_margin),
+    ] {
+        if let Some(value) = value {
+            endpoint.push_str(&format!("&{name}={value}"));
+        }
     }
     let runtime = tokio::runtime::Builder::new_current_thread()
         .enable_all()
@@ -115,19 +128,16 @@ fn local(args: &Args, format: CloudFile, bytes: &[u8]) -> anyhow::Result<serde_j
     }
     let model: std::sync::Arc<dyn GraspModel> = server::model_loader(&model_config)()?;
     let planner = Planner::new(model);
-    let max_grasps = usize::try_from(args.max_grasps)
-        .ok()
-        .filter(|n| (1..=crate::planner::MAX_GRASPS_LIMIT).contains(n));
-    let Some(max_grasps) = max_grasps else {
-        bail!("--max-grasps must be in 1..=1024")
-    };
-    let options = PlanOptions {
-        max_grasps,
+    // The options go through the service's own checks and defaults.
+    let options = decode_options(proto::PlanOptions {
+        max_grasps: Some(args.max_grasps.clamp(i32::MIN.into(), i32::MAX.into()) as i32),
         min_score: args.min_score,
-        collision_check: !args.no_collision_check,
-        seed: args.seed,
-        ..PlanOptions::default()
-    };
+        collision_check: Some(!args.no_collision_check),
+        seed: Some(args.seed),
+        max_opening: args.max_opening,
+        width_margin: args.width_margin,
+        ..Default::default()
+    })?;
     let output = planner.plan(&PlanInput {
         cloud,
         labels: None,

@@ -6,4 +6,5 @@ mod common;
 mod health;
 mod options;
 mod overload;
+mod plan_cli;
 mod transports;
