@@ -78,12 +78,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             let config = Config::preset(&preset)?.with_variant(variant);
             let net = GraspNet::new(config, seed)?;
             net.save(&out)?;
-            println!(
-                "wrote {} ({} parameters, preset {preset}, variant {variant}, seed {seed})",
+            super::print_stdout(&format!(
+                "wrote {} ({} parameters, preset {preset}, variant {variant}, seed {seed})\n",
                 out.display(),
                 net.parameter_count()
-            );
-            Ok(())
+            ))
         }
         Command::Run {
             weights,
@@ -114,14 +113,14 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                     .iter()
                     .map(|(n, t)| format!("{n} {t:.1}"))
                     .collect();
-                println!(
-                    "run {i}: {ms:.1} ms, {} grasps, {queries} query voxels ({occupied} p>=0.5); stages ms: {}",
+                super::print_stdout(&format!(
+                    "run {i}: {ms:.1} ms, {} grasps, {queries} query voxels ({occupied} p>=0.5); stages ms: {}\n",
                     inf.grasps.len(),
                     stages.join(", ")
-                );
+                ))?;
             }
             if let Some(kb) = peak_rss_kib() {
-                println!("peak RSS {:.1} MiB", kb as f64 / 1024.0);
+                super::print_stdout(&format!("peak RSS {:.1} MiB\n", kb as f64 / 1024.0))?;
             }
             Ok(())
         }
@@ -130,15 +129,16 @@ pub fn run(args: Args) -> anyhow::Result<()> {
 
 fn print_info(net: &GraspNet, points: usize) -> anyhow::Result<()> {
     let c = net.config();
-    println!("preset: {}", c.preset);
-    println!("variant: {}", c.variant);
-    println!("parameters: {}", net.parameter_count());
-    println!(
-        "estimated forward GFLOP per {points}-point cloud: {:.2} (assuming {ASSUMED_QUERIES_PER_POINT} query voxels per grasp point)",
-        net.flops_per_cloud(points, ASSUMED_QUERIES_PER_POINT) / 1e9
-    );
-    println!("config: {}", serde_json::to_string(c)?);
-    Ok(())
+    super::print_stdout(&format!(
+        "preset: {}\nvariant: {}\nparameters: {}\n\
+         estimated forward GFLOP per {points}-point cloud: {:.2} (assuming {ASSUMED_QUERIES_PER_POINT} query voxels per grasp point)\n\
+         config: {}\n",
+        c.preset,
+        c.variant,
+        net.parameter_count(),
+        net.flops_per_cloud(points, ASSUMED_QUERIES_PER_POINT) / 1e9,
+        serde_json::to_string(c)?
+    ))
 }
 
 /// Peak resident set size of this process (Linux `VmHWM`), KiB.

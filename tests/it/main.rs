@@ -2,9 +2,9 @@
 
 mod bad_input;
 mod batching;
+mod cli;
 mod common;
 mod health;
 mod options;
 mod overload;
-mod plan_cli;
 mod transports;

@@ -1,8 +1,9 @@
-//! `occugrasp plan`, the real binary: its options reach the server and the
-//! in-process planner, and both refuse a bad option with the service's check.
+//! The real `occugrasp` binary: `plan`'s options reach the server and the
+//! in-process planner, and both refuse a bad option with the service's check;
+//! `model info` survives a reader that stops early.
 
 use std::path::PathBuf;
-use std::process::{Command, Output};
+use std::process::{Command, Output, Stdio};
 
 use crate::common::{self, model};
 
@@ -111,4 +112,27 @@ fn the_in_process_planner_checks_options_as_the_service_does() {
         let stderr = String::from_utf8_lossy(&refused.stderr);
         assert!(stderr.contains(message), "{option}: {stderr}");
     }
+}
+
+#[test]
+fn model_info_survives_a_reader_that_closes_the_pipe() {
+    let weights = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/models/occugrasp-cpu.safetensors"
+    );
+    let mut child = Command::new(env!("CARGO_BIN_EXE_occugrasp"))
+        .args(["model", "info", weights])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("occugrasp runs");
+    // Close the read end before the weights have loaded: every write fails
+    // with EPIPE, as it does after `| head -1`.
+    drop(child.stdout.take());
+    let output = child.wait_with_output().unwrap();
+    assert!(
+        output.status.success(),
+        "{}",
+        String::from_utf8_lossy(&output.stderr)
+    );
 }
