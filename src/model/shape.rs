@@ -260,8 +260,9 @@ mod tests {
     use crate::model::config::Config;
     use crate::model::params::Builder;
 
-    /// The encoder's output for one region and the same region shifted.
-    fn shifted_pair(group_all_at_origin: bool) -> Result<(Vec<f32>, Vec<f32>)> {
+    /// How far the encoder's output for one region moves when the region is
+    /// shifted relative to the grasp point (largest element difference).
+    fn shift_response(group_all_at_origin: bool) -> Result<f32> {
         let config = Config::tiny();
         let encoder = ShapeEncoder::new(
             &Builder::new(4, DType::F32),
@@ -283,28 +284,22 @@ mod tests {
                 .flatten_all()?
                 .to_vec1()
         };
-        Ok((out(&region)?, out(&shifted)?))
+        let (a, b) = (out(&region)?, out(&shifted)?);
+        Ok(a.iter()
+            .zip(&b)
+            .map(|(x, y)| (x - y).abs())
+            .fold(0f32, f32::max))
     }
 
     #[test]
     fn group_all_at_origin_sees_where_the_shape_lies_in_the_gripper_frame() -> Result<()> {
         // Centred on its own points, the encoder cannot tell a shape from the
         // same shape moved relative to the grasp point.
-        let (a, b) = shifted_pair(false)?;
-        let largest = a
-            .iter()
-            .zip(&b)
-            .map(|(x, y)| (x - y).abs())
-            .fold(0f32, f32::max);
-        assert!(largest < 1e-5, "differs by {largest}");
+        let blind = shift_response(false)?;
+        assert!(blind < 1e-5, "differs by {blind}");
         // Grouped about the origin, it can.
-        let (a, b) = shifted_pair(true)?;
-        let largest = a
-            .iter()
-            .zip(&b)
-            .map(|(x, y)| (x - y).abs())
-            .fold(0f32, f32::max);
-        assert!(largest > 1e-3, "differs by only {largest}");
+        let seeing = shift_response(true)?;
+        assert!(seeing > 1e-3, "differs by only {seeing}");
         Ok(())
     }
 }

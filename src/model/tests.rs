@@ -141,29 +141,7 @@ fn grasp_crop_widens_the_grasp_head_and_survives_a_weight_file() -> anyhow::Resu
     let refine_in = |n: &GraspNet| n.vars()["refine.0.weight"].as_tensor().dims()[0];
     assert_eq!(refine_in(&net), refine_in(&plain));
 
-    let dir = std::env::temp_dir().join(format!("occugrasp-crop-test-{}", std::process::id()));
-    std::fs::create_dir_all(&dir)?;
-    let path = dir.join("crop.safetensors");
-    net.save(&path)?;
-    let loaded = GraspNet::load(&path)?;
-    assert!(loaded.config().grasp_crop);
-    let c = &clouds(1)[0];
-    assert_same(&net.infer(&[c], 1)?[0], &loaded.infer(&[c], 1)?[0], 0.0);
-    std::fs::remove_dir_all(&dir)?;
-
-    // Configs without the field (every file written before it) read as off.
-    let json = serde_json::to_value(Config::tiny())?;
-    assert!(json.get("grasp_crop").is_none());
-    let parsed: Config = serde_json::from_value(json)?;
-    assert!(!parsed.grasp_crop);
-
-    let bad = Config {
-        grasp_crop: true,
-        ..Config::tiny().with_variant(Variant::NoOccupancy)
-    };
-    let err = GraspNet::new(bad, 0).unwrap_err().to_string();
-    assert!(err.contains("grasp_crop"), "{err}");
-    Ok(())
+    check_full_variant_flag(&net, "grasp_crop", |c| c.grasp_crop)
 }
 
 #[test]
@@ -182,28 +160,39 @@ fn group_all_at_origin_keeps_the_weights_and_survives_a_weight_file() -> anyhow:
         "same tensors: a run can switch"
     );
 
-    let dir = std::env::temp_dir().join(format!("occugrasp-origin-test-{}", std::process::id()));
+    check_full_variant_flag(&net, "group_all_at_origin", |c| c.group_all_at_origin)
+}
+
+/// A full-variant-only model flag that is on in `net`: a weight file keeps it
+/// (same results after loading), configs without the field (every file
+/// written before it) read as off, and `no_occupancy` refuses it by name.
+fn check_full_variant_flag(
+    net: &GraspNet,
+    name: &str,
+    flag: fn(&Config) -> bool,
+) -> anyhow::Result<()> {
+    assert!(flag(net.config()));
+    let dir = std::env::temp_dir().join(format!("occugrasp-{name}-test-{}", std::process::id()));
     std::fs::create_dir_all(&dir)?;
-    let path = dir.join("origin.safetensors");
+    let path = dir.join("flag.safetensors");
     net.save(&path)?;
     let loaded = GraspNet::load(&path)?;
-    assert!(loaded.config().group_all_at_origin);
+    assert!(flag(loaded.config()));
     let c = &clouds(1)[0];
     assert_same(&net.infer(&[c], 1)?[0], &loaded.infer(&[c], 1)?[0], 0.0);
     std::fs::remove_dir_all(&dir)?;
 
-    // Configs without the field (every file written before it) read as off.
     let json = serde_json::to_value(Config::tiny())?;
-    assert!(json.get("group_all_at_origin").is_none());
+    assert!(json.get(name).is_none());
     let parsed: Config = serde_json::from_value(json)?;
-    assert!(!parsed.group_all_at_origin);
+    assert!(!flag(&parsed));
 
-    let bad = Config {
-        group_all_at_origin: true,
-        ..Config::tiny().with_variant(Variant::NoOccupancy)
-    };
+    let mut bad = serde_json::to_value(Config::tiny().with_variant(Variant::NoOccupancy))?;
+    bad[name] = serde_json::Value::Bool(true);
+    let bad: Config = serde_json::from_value(bad)?;
+    assert!(flag(&bad));
     let err = GraspNet::new(bad, 0).unwrap_err().to_string();
-    assert!(err.contains("group_all_at_origin"), "{err}");
+    assert!(err.contains(name), "{err}");
     Ok(())
 }
 
