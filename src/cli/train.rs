@@ -100,6 +100,11 @@ pub struct Options {
     /// stay the paper's: 10 affordance, 100 view, 10 grasp).
     #[arg(long, default_value_t = 1.0)]
     pub occupancy_weight: f64,
+    /// Samples per optimizer step, their gradients averaged (gradient
+    /// accumulation: batch k at the memory of batch 1). `--steps` counts
+    /// optimizer steps; the lr decay counts epochs of samples.
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..=64))]
+    pub samples_per_step: u32,
     /// Adam learning rate.
     #[arg(long, default_value_t = 1e-3)]
     pub lr: f64,

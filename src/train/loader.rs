@@ -8,6 +8,10 @@
 //! (augmentation, point sampling) from (seed, step). The loader thread can
 //! therefore run ahead freely, and a run resumed at step s sees exactly the
 //! samples an uninterrupted run would have.
+//!
+//! A schedule step is one sample. With k samples per optimizer step
+//! (gradient accumulation) the trainer's step s reads schedule steps
+//! s·k .. s·k + k; with k = 1 the two counts are the same.
 
 use std::sync::mpsc::{Receiver, SyncSender, sync_channel};
 use std::thread::JoinHandle;

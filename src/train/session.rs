@@ -102,9 +102,13 @@ fn run_identity(args: &Options, config: &Config, set: &TrainSet) -> serde_json::
         "augment": !args.no_augment,
         "loss_weights": loss_weights(args),
     });
-    // Only warm-started runs name their start: older runs' identities stay as written.
+    // Only settings that differ from the earlier runs' are named, so their
+    // identities stay as written.
     if let Some(from) = &args.warm_start {
         identity["warm_start"] = serde_json::json!(from);
+    }
+    if args.samples_per_step != 1 {
+        identity["samples_per_step"] = serde_json::json!(args.samples_per_step);
     }
     identity
 }
@@ -203,6 +207,7 @@ pub fn run(args: &Options) -> anyhow::Result<()> {
         progress_bar: !args.no_progress,
         run: identity.clone(),
         warm_start: args.warm_start.clone(),
+        samples_per_step: args.samples_per_step as usize,
         ema_decay: args.ema_decay,
     };
     let loader_set = set.clone();

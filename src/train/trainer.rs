@@ -14,6 +14,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::Context;
 use candle_core::Var;
+use candle_core::backprop::GradStore;
 use indicatif::{ProgressBar, ProgressStyle};
 use rand_chacha::ChaCha8Rng;
 
@@ -69,6 +70,11 @@ pub struct LoopSettings {
     /// optimizer, step, RNG, wall time) instead of its seed; its settings
     /// may differ, its tensors may not. Unused when resuming an own checkpoint.
     pub warm_start: Option<PathBuf>,
+    /// Samples per optimizer step: their gradients are averaged before the
+    /// update (gradient accumulation; 1 = one sample per step, the runs so
+    /// far). The loader and the lr decay count samples, so a step reads
+    /// samples `step·k .. step·k + k` of the schedule.
+    pub samples_per_step: usize,
     /// Keep a moving average of the weights with this decay (in the
     /// checkpoint; not part of `run`: it never changes the training).
     pub ema_decay: Option<f64>,
@@ -160,11 +166,14 @@ pub fn train<O: Objective>(
     let mut loss_log = CsvLog::open(&settings.loss_log, &loss_header(), resume_step)?;
     let mut validation_log: Option<CsvLog> = None;
 
+    let per_step = settings.samples_per_step;
+    anyhow::ensure!(per_step >= 1, "samples per step must be at least 1");
+    let slots = per_step as u64;
     let schedule = Schedule::new(settings.seed, dataset_len);
     let loader = Loader::spawn(
         schedule.clone(),
-        step,
-        settings.steps,
+        step * slots,
+        settings.steps * slots,
         settings.prefetch,
         prepare,
     )?;
@@ -202,37 +211,62 @@ pub fn train<O: Objective>(
         {
             break;
         }
-        let prepared = loader.next().context("the loader stopped early")?;
-        anyhow::ensure!(
-            prepared.step == step,
-            "loader delivered step {} for step {step}",
-            prepared.step
-        );
-        let sample = prepared
-            .item
-            .with_context(|| format!("preparing sample {} for step {step}", prepared.sample))?;
-        let epoch = schedule.epoch(step);
+        let epoch = schedule.epoch(step * slots);
         adam.params.lr = settings.adam.lr * settings.lr_decay.powi(epoch as i32);
         let t0 = Instant::now();
-        let parts = objective.loss(&sample, &mut rng)?;
-        let total = parts.total(&settings.loss_weights)?;
-        let values = parts.values(&total)?;
-        if values.total.is_finite() {
-            let grads = total.backward()?;
-            adam.step(&grads)?;
+        let mut grads: Option<GradStore> = None;
+        let mut finite = Vec::with_capacity(per_step);
+        let mut last = None;
+        for slot in step * slots..(step + 1) * slots {
+            let prepared = loader.next().context("the loader stopped early")?;
+            anyhow::ensure!(
+                prepared.step == slot,
+                "loader delivered sample slot {} for slot {slot}",
+                prepared.step
+            );
+            let sample = prepared
+                .item
+                .with_context(|| format!("preparing sample {} for step {step}", prepared.sample))?;
+            let parts = objective.loss(&sample, &mut rng)?;
+            let total = parts.total(&settings.loss_weights)?;
+            let values = parts.values(&total)?;
+            last = Some(values);
+            if values.total.is_finite() {
+                let scaled = if per_step > 1 {
+                    (total / per_step as f64)?
+                } else {
+                    total
+                };
+                let sample_grads = scaled.backward()?;
+                grads = Some(match grads {
+                    None => sample_grads,
+                    Some(sum) => add_grads(sum, &sample_grads, &vars)?,
+                });
+                finite.push(values);
+                consecutive_bad = 0;
+            } else {
+                skipped += 1;
+                consecutive_bad += 1;
+                tracing::warn!(step, "non-finite loss {:?}; sample skipped", values);
+                anyhow::ensure!(
+                    consecutive_bad < 20,
+                    "20 non-finite losses in a row at step {step}; stopping"
+                );
+            }
+        }
+        if let Some(grads) = &grads {
+            adam.step(grads)?;
             if let Some(ema) = &mut ema {
                 ema.update(&vars)?;
             }
-            consecutive_bad = 0;
-        } else {
-            skipped += 1;
-            consecutive_bad += 1;
-            tracing::warn!(step, "non-finite loss {:?}; update skipped", values);
-            anyhow::ensure!(
-                consecutive_bad < 20,
-                "20 non-finite losses in a row at step {step}; stopping"
-            );
         }
+        // The step's row: the mean over its finite samples (the last
+        // sample's values when none was finite).
+        let values = if finite.is_empty() {
+            last.expect("a step reads at least one sample")
+        } else {
+            mean_values(&finite)
+        };
         step += 1;
         let seconds = t0.elapsed().as_secs_f64();
         let mut row = vec![epoch as f64, adam.params.lr, seconds];
@@ -343,6 +377,25 @@ fn progress_bar(settings: &LoopSettings, step: u64) -> ProgressBar {
 }
 
 /// The mean of each term.
+/// `sum + more` for every parameter with a gradient (gradient accumulation).
+fn add_grads(
+    mut sum: GradStore,
+    more: &GradStore,
+    vars: &BTreeMap<String, Var>,
+) -> anyhow::Result<GradStore> {
+    for var in vars.values() {
+        let t = var.as_tensor();
+        if let Some(g) = more.get(t) {
+            let total = match sum.get(t) {
+                Some(s) => (s + g)?,
+                None => g.clone(),
+            };
+            sum.insert(t, total);
+        }
+    }
+    Ok(sum)
+}
+
 pub fn mean_values(values: &[LossValues]) -> LossValues {
     let mut sum = [0f64; 8];
     for v in values {
@@ -431,6 +484,7 @@ mod tests {
             progress_bar: false,
             run: serde_json::json!({"test": true}),
             warm_start: None,
+            samples_per_step: 1,
             ema_decay: Some(0.8),
         }
     }
@@ -561,6 +615,90 @@ mod tests {
             ..settings(&base.join("late"), 5)
         };
         assert!(train(&mut Linear::new(), &late, 5, prepare, None, true).is_err());
+        std::fs::remove_dir_all(base).unwrap();
+    }
+
+    #[test]
+    fn accumulated_gradients_are_the_gradient_of_the_mean_loss() {
+        let model = Linear::new();
+        let vars = model.vars();
+        let w = vars["w"].as_tensor();
+        let loss = |x: f32, y: f32| {
+            let x = Tensor::from_slice(&[x, 1.0], 2, &Device::Cpu).unwrap();
+            let pred = (w * x).unwrap().sum_all().unwrap();
+            (pred - y as f64).unwrap().sqr().unwrap()
+        };
+        let (a, b) = (loss(0.5, 2.0), loss(-1.5, 0.3));
+        let accumulated = add_grads(
+            (&a / 2.0).unwrap().backward().unwrap(),
+            &(&b / 2.0).unwrap().backward().unwrap(),
+            &vars,
+        )
+        .unwrap();
+        let joint = ((a + b).unwrap() / 2.0).unwrap().backward().unwrap();
+        let values = |g: &GradStore| g.get(w).unwrap().to_vec1::<f32>().unwrap();
+        for (x, y) in values(&accumulated).iter().zip(values(&joint)) {
+            assert!((x - y).abs() < 1e-6, "{x} vs {y}");
+        }
+    }
+
+    #[test]
+    fn several_samples_per_step_read_k_samples_and_resume_exactly() {
+        let base = std::env::temp_dir().join(format!("occugrasp-trainer-k-{}", std::process::id()));
+        let with_k = |dir: &std::path::Path, steps: u64| LoopSettings {
+            samples_per_step: 3,
+            ..settings(dir, steps)
+        };
+        let read = std::sync::Arc::new(std::sync::atomic::AtomicUsize::new(0));
+        let counted = {
+            let read = read.clone();
+            move |sample: usize, rng: &mut ChaCha8Rng| {
+                read.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
+                prepare(sample, rng)
+            }
+        };
+        let mut straight = Linear::new();
+        let summary = train(
+            &mut straight,
+            &with_k(&base.join("straight"), 6),
+            5,
+            counted,
+            None,
+            true,
+        )
+        .unwrap();
+        assert_eq!((summary.first_step, summary.last_step), (0, 6));
+        assert_eq!(
+            read.load(std::sync::atomic::Ordering::SeqCst),
+            18,
+            "3 samples a step"
+        );
+        // Not the one-sample run.
+        let mut single = Linear::new();
+        train(
+            &mut single,
+            &settings(&base.join("single"), 6),
+            5,
+            prepare,
+            None,
+            true,
+        )
+        .unwrap();
+        assert_ne!(weights(&single), weights(&straight));
+        // Stopped at step 4 and resumed: the same weights.
+        let split = base.join("split");
+        train(
+            &mut Linear::new(),
+            &with_k(&split, 4),
+            5,
+            prepare,
+            None,
+            true,
+        )
+        .unwrap();
+        let mut resumed = Linear::new();
+        train(&mut resumed, &with_k(&split, 6), 5, prepare, None, true).unwrap();
+        assert_eq!(weights(&resumed), weights(&straight));
         std::fs::remove_dir_all(base).unwrap();
     }
 
