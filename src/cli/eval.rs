@@ -87,8 +87,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     );
     anyhow::ensure!(
         crate::planner::WIDTH_MARGIN_RANGE.contains(&args.width_margin),
-        "--width-margin must lie in [0, {}] m",
-        crate::grasp::MAX_WIDTH
+        "--width-margin must lie in {:?} m",
+        crate::planner::WIDTH_MARGIN_RANGE
     );
     let net = match (args.planner, &args.weights) {
         (PlannerArg::Model, Some(path)) => Some(crate::model::net::GraspNet::load(path)?),

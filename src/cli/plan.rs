@@ -22,7 +22,7 @@ pub struct Args {
     pub server: Option<String>,
     /// Grasps returned at most (1..=1024).
     #[arg(long, default_value_t = 50)]
-    pub max_grasps: i64,
+    pub max_grasps: i32,
     /// Seeds point sampling and FPS.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
@@ -130,7 +130,7 @@ fn local(args: &Args, format: CloudFile, bytes: &[u8]) -> anyhow::Result<serde_j
     let planner = Planner::new(model);
     // The options go through the service's own checks and defaults.
     let options = decode_options(proto::PlanOptions {
-        max_grasps: Some(args.max_grasps.clamp(i32::MIN.into(), i32::MAX.into()) as i32),
+        max_grasps: Some(args.max_grasps),
         min_score: args.min_score,
         collision_check: Some(!args.no_collision_check),
         seed: Some(args.seed),

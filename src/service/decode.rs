@@ -14,7 +14,6 @@ use std::time::Duration;
 
 use crate::geometry::workspace::Crop;
 use crate::geometry::{Isometry3, Matrix3, Point3, UnitQuaternion, Vector3};
-use crate::grasp::MAX_WIDTH;
 use crate::planner::{
     ApproachCone, DEFAULT_MAX_GRASPS, DEFAULT_WIDTH_MARGIN, MAX_GRASPS_LIMIT, PlanInput,
     PlanOptions, WIDTH_MARGIN_RANGE,
@@ -268,7 +267,7 @@ fn decode_timeout(timeout_ms: Option<u32>, limits: &Limits) -> Result<Option<Dur
 /// 3-vectors with min < max; `camera_to_base` 16 finite values forming a
 /// rigid transform (orthonormal rotation, last row 0 0 0 1); an approach cone
 /// with a non-zero direction and an angle in (0, π]; a positive finite
-/// `max_opening`; `width_margin` in 0..=[`MAX_WIDTH`] (default
+/// `max_opening`; `width_margin` in [`WIDTH_MARGIN_RANGE`] (default
 /// [`DEFAULT_WIDTH_MARGIN`]).
 pub fn decode_options(options: proto::PlanOptions) -> Result<PlanOptions> {
     let max_grasps = match options.max_grasps {
@@ -334,7 +333,9 @@ pub fn decode_options(options: proto::PlanOptions) -> Result<PlanOptions> {
         Some(m) if WIDTH_MARGIN_RANGE.contains(&m) => m,
         Some(m) => {
             return invalid(format!(
-                "width_margin must be in 0..={MAX_WIDTH} metres, got {m}"
+                "width_margin must be in {}..={} metres, got {m}",
+                WIDTH_MARGIN_RANGE.start(),
+                WIDTH_MARGIN_RANGE.end()
             ));
         }
     };

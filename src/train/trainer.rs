@@ -376,7 +376,6 @@ fn progress_bar(settings: &LoopSettings, step: u64) -> ProgressBar {
     bar
 }
 
-/// The mean of each term.
 /// `sum + more` for every parameter with a gradient (gradient accumulation).
 fn add_grads(
     mut sum: GradStore,
@@ -396,6 +395,7 @@ fn add_grads(
     Ok(sum)
 }
 
+/// The mean of each term.
 pub fn mean_values(values: &[LossValues]) -> LossValues {
     let mut sum = [0f64; 8];
     for v in values {

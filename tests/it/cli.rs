@@ -90,6 +90,7 @@ fn the_width_margin_and_max_opening_reach_the_server() {
         message.contains("width_margin must be in 0..=0.1"),
         "{message}"
     );
+    std::fs::remove_dir_all(file.parent().unwrap()).unwrap();
 }
 
 #[test]
@@ -112,6 +113,7 @@ fn the_in_process_planner_checks_options_as_the_service_does() {
         let stderr = String::from_utf8_lossy(&refused.stderr);
         assert!(stderr.contains(message), "{option}: {stderr}");
     }
+    std::fs::remove_dir_all(file.parent().unwrap()).unwrap();
 }
 
 #[test]
