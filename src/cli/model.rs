@@ -6,6 +6,10 @@
 //! - `model run [--weights FILE | --preset P] [--points N]`: one forward on a
 //!   synthetic table scene; prints grasp and query-voxel counts, per-stage
 //!   times and peak memory (the "paper preset runs" check).
+//! - `model heads WEIGHTS [--scenes K]`: how varied the heads' outputs are
+//!   over the grasp points of K synthetic table scenes (distinct approach
+//!   directions, score range): a weight file with dead heads shows one
+//!   approach per scene.
 
 use std::path::PathBuf;
 use std::time::Instant;
@@ -59,6 +63,15 @@ enum Command {
         /// Forwards to run (the first is reported separately as warm-up).
         #[arg(long, default_value_t = 1)]
         repeat: usize,
+    },
+    /// Distinct approach directions and score range of the grasps on
+    /// seeded synthetic table scenes (one approach: dead view heads).
+    Heads {
+        weights: PathBuf,
+        #[arg(long, default_value_t = 4)]
+        scenes: u64,
+        #[arg(long, default_value_t = 20_000)]
+        points: usize,
     },
 }
 
@@ -123,6 +136,32 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 super::print_stdout(&format!("peak RSS {:.1} MiB\n", kb as f64 / 1024.0))?;
             }
             Ok(())
+        }
+        Command::Heads {
+            weights,
+            scenes,
+            points,
+        } => {
+            let net = GraspNet::load(&weights)?;
+            let (mut approaches, mut range) = (0.0, 0.0);
+            for seed in 0..scenes {
+                let cloud = synthetic::table_scene(points, seed);
+                let spread = net.infer(&[&cloud], seed)?[0].head_spread();
+                super::print_stdout(&format!(
+                    "scene {seed}: {} grasps, {} distinct approaches, score range {:.4}\n",
+                    net.config().num_grasp_points,
+                    spread.distinct_approaches,
+                    spread.score_range
+                ))?;
+                approaches += spread.distinct_approaches as f64;
+                range += spread.score_range as f64;
+            }
+            let n = scenes.max(1) as f64;
+            super::print_stdout(&format!(
+                "mean: {:.1} distinct approaches, score range {:.4}\n",
+                approaches / n,
+                range / n
+            ))
         }
     }
 }

@@ -60,6 +60,15 @@ pub struct Options {
     /// the shape's position in the gripper frame (part of the run's config).
     #[arg(long)]
     pub group_all_at_origin: bool,
+    /// Leaky-ReLU hidden layers and zeroed output layers in the view,
+    /// refinement and grasp heads, so their units cannot die (part of the
+    /// run's config; every run should use it, see `Config::live_heads`).
+    #[arg(long)]
+    pub live_heads: bool,
+    /// Full variant: refined view scores = first view scores (gradient
+    /// stopped) + the refinement head's output (part of the run's config).
+    #[arg(long)]
+    pub residual_refinement: bool,
     /// Training dataset directories (`occugrasp synth` output).
     #[arg(long, num_args = 1.., default_value = "data/train")]
     pub data: Vec<PathBuf>,

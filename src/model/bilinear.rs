@@ -17,7 +17,9 @@ use candle_core::backend::BackendStorage;
 use candle_core::{CpuStorage, CustomOp2, Layout, Result, Shape, Tensor, WithDType};
 use rayon::prelude::*;
 
-use super::kernels::{Real, contiguous, relu_masked_grad, same_dtype, to_vec, with_real};
+use super::kernels::{
+    Activation, Real, activation_grad, contiguous, same_dtype, to_vec, with_real,
+};
 
 /// The sampling op: `planes (P, H, W, C)`, `uv (Q, S, 2)` → `(Q, S/group, C)`,
 /// each output the sum of `group` consecutive samples (1: plain sampling).
@@ -251,7 +253,7 @@ impl CustomOp2 for Bilinear {
     ) -> Result<(Option<Tensor>, Option<Tensor>)> {
         let d = self.dims(planes.shape(), uv.shape())?;
         with_real!(planes.dtype(), T, {
-            let g = relu_masked_grad::<T>(grad, res, self.relu)?;
+            let g = activation_grad::<T>(grad, res, Activation::relu_if(self.relu))?;
             let (dp, duv) = backward(
                 &to_vec::<T>(planes)?,
                 &to_vec::<T>(uv)?,

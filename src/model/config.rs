@@ -148,6 +148,22 @@ pub struct Config {
     /// files written before it existed read as off.
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub group_all_at_origin: bool,
+    /// The view, refinement and grasp heads have leaky-ReLU (0.1) hidden
+    /// layers and zero-initialised output layers. Without it (He-normal
+    /// output layers, ReLU), Adam first shrinks the heads' large random
+    /// outputs by pushing every hidden unit negative; the units die within a
+    /// few hundred steps and the view heads output their bias, one approach
+    /// view for every grasp point (README, "The view heads were dead").
+    /// Off in every preset so that older runs resume; files written before it
+    /// existed read as off.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub live_heads: bool,
+    /// Full variant only: the refined view scores are the first view scores
+    /// (gradient stopped) plus the refinement head's output, so refinement
+    /// starts from the first prediction instead of replacing it. Off in
+    /// every preset; files written before it existed read as off.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub residual_refinement: bool,
     /// In-plane angles and depths of the grasp decoder.
     pub num_angles: usize,
     pub num_depths: usize,
@@ -218,6 +234,8 @@ impl Config {
             crop_mlp: vec![256, 256],
             grasp_crop: false,
             group_all_at_origin: false,
+            live_heads: false,
+            residual_refinement: false,
             num_angles: 12,
             num_depths: 4,
         }
@@ -440,6 +458,10 @@ impl Config {
                 || (self.variant == Variant::Full
                     && self.set_abstraction.last().is_some_and(|l| l.centres == 1)),
             "group_all_at_origin needs the full variant's shape encoder with one centre in its last layer"
+        );
+        anyhow::ensure!(
+            !self.residual_refinement || self.variant == Variant::Full,
+            "residual_refinement refines the full variant's views; no_occupancy has no refinement"
         );
         anyhow::ensure!(
             self.cylinder_min < self.cylinder_max && self.cylinder_radius > 0.0,

@@ -17,7 +17,7 @@ use candle_core::backend::BackendStorage;
 use candle_core::{CpuStorage, CustomOp2, Layout, Result, Shape, Tensor, WithDType};
 use rayon::prelude::*;
 
-use super::kernels::{Real, contiguous, relu_masked_grad, same_dtype, with_real};
+use super::kernels::{Activation, Real, activation_grad, contiguous, same_dtype, with_real};
 
 /// Rows per parallel task.
 const ROWS_PER_TASK: usize = 1024;
@@ -108,7 +108,7 @@ impl CustomOp2 for GatherAdd {
         let (_, s, c) = self.check(x.shape(), t.shape())?;
         with_real!(x.dtype(), T, {
             let zero = T::from_f64(0.0);
-            let g = relu_masked_grad::<T>(grad, res, self.relu)?;
+            let g = activation_grad::<T>(grad, res, Activation::relu_if(self.relu))?;
             let mut dt = vec![zero; s * c];
             for (row, &i) in g.chunks_exact(c).zip(self.idx.iter()) {
                 let i = i as usize;

@@ -103,16 +103,53 @@ pub fn to_vec<T: WithDType>(t: &Tensor) -> Result<Vec<T>> {
     t.flatten_all()?.to_vec1::<T>()
 }
 
-/// The upstream gradient of an op's output as a vector, zeroed where a fused
-/// ReLU clamped the output (`res` ≤ 0) when `relu`.
-pub fn relu_masked_grad<T: Real>(grad: &Tensor, res: &Tensor, relu: bool) -> Result<Vec<T>> {
+/// The activation a fused op applies to `x·W + b`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Activation {
+    Identity,
+    Relu,
+    /// `max(s, LEAKY_SLOPE·s)`: the heads' hidden layers (`Config::live_heads`),
+    /// whose units a plain ReLU lets die.
+    LeakyRelu,
+}
+
+/// The negative-side slope of [`Activation::LeakyRelu`].
+pub const LEAKY_SLOPE: f64 = 0.1;
+
+impl Activation {
+    /// ReLU when `relu`, else none.
+    pub fn relu_if(relu: bool) -> Self {
+        if relu { Self::Relu } else { Self::Identity }
+    }
+
+    /// Slope of the activation below zero (1 = identity).
+    fn negative_slope<T: Real>(self) -> T {
+        T::from_f64(match self {
+            Self::Identity => 1.0,
+            Self::Relu => 0.0,
+            Self::LeakyRelu => LEAKY_SLOPE,
+        })
+    }
+}
+
+/// Multiplies each gradient by the slope of the fused activation at its
+/// output `y` (0 where a ReLU clamped it).
+pub fn scale_by_activation_slope<T: Real>(g: &mut [T], y: &[T], act: Activation) {
+    if act == Activation::Identity {
+        return;
+    }
+    let (zero, slope) = (T::from_f64(0.0), act.negative_slope::<T>());
+    g.iter_mut()
+        .zip(y)
+        .for_each(|(g, &y)| *g = if y > zero { *g } else { *g * slope });
+}
+
+/// The upstream gradient of an op's output as a vector, through the fused
+/// activation at the output `res`.
+pub fn activation_grad<T: Real>(grad: &Tensor, res: &Tensor, act: Activation) -> Result<Vec<T>> {
     let mut g = to_vec::<T>(grad)?;
-    if relu {
-        let zero = T::from_f64(0.0);
-        let y = to_vec::<T>(res)?;
-        g.iter_mut()
-            .zip(&y)
-            .for_each(|(g, &y)| *g = if y > zero { *g } else { zero });
+    if act != Activation::Identity {
+        scale_by_activation_slope(&mut g, &to_vec::<T>(res)?, act);
     }
     Ok(g)
 }
@@ -158,20 +195,20 @@ pub fn split_ranges(n: usize, parts: usize) -> Vec<std::ops::Range<usize>> {
     out
 }
 
-/// Adds `bias` to every `bias.len()`-wide row of `rows`, then applies ReLU
-/// when `relu` (branch-free, so the loops vectorise: a conditional store here
-/// used to cost more than the gemm before it).
-pub fn bias_relu<T: Real>(rows: &mut [T], bias: &[T], relu: bool) {
-    let zero = T::from_f64(0.0);
+/// Adds `bias` to every `bias.len()`-wide row of `rows`, then applies `act`
+/// (branch-free, so the loops vectorise: a conditional store here used to
+/// cost more than the gemm before it).
+pub fn bias_activation<T: Real>(rows: &mut [T], bias: &[T], act: Activation) {
+    let (zero, slope) = (T::from_f64(0.0), act.negative_slope::<T>());
     for row in rows.chunks_exact_mut(bias.len()) {
-        if relu {
+        if act == Activation::Identity {
             for (v, &b) in row.iter_mut().zip(bias) {
-                let s = *v + b;
-                *v = if s > zero { s } else { zero };
+                *v += b;
             }
         } else {
             for (v, &b) in row.iter_mut().zip(bias) {
-                *v += b;
+                let s = *v + b;
+                *v = if s > zero { s } else { s * slope };
             }
         }
     }

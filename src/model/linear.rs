@@ -1,4 +1,5 @@
-//! A fused dense layer, `y = x·W + b` with an optional ReLU, as one candle op.
+//! A fused dense layer, `y = act(x·W + b)` (none, ReLU or leaky ReLU), as one
+//! candle op.
 //!
 //! The network's MLPs run on tens of thousands of rows (query voxels, grouped
 //! set-abstraction members); as separate candle ops, the bias broadcast, the
@@ -7,14 +8,15 @@
 //! Here the product (the gemm crate, split over row blocks), bias and ReLU are
 //! one pass, and the backward is three gemms on the masked gradient:
 //! `dX = G'·Wᵀ`, `dW = Xᵀ·G'` (row blocks summed in a fixed order, so results
-//! do not depend on thread timing), `db = Σ G'`, with `G' = G ⊙ [y > 0]`.
+//! do not depend on thread timing), `db = Σ G'`, with `G' = G ⊙ act'(y)`.
 
 use candle_core::backend::BackendStorage;
 use candle_core::{CpuStorage, CustomOp3, Layout, Result, Shape, Tensor, WithDType};
 use rayon::prelude::*;
 
 use super::kernels::{
-    MatRef, Real, bias_relu, contiguous, matmul, split_ranges, to_vec, with_real,
+    Activation, MatRef, Real, bias_activation, contiguous, matmul, scale_by_activation_slope,
+    split_ranges, to_vec, with_real,
 };
 
 /// Rows per parallel block.
@@ -23,10 +25,18 @@ const BLOCK_ROWS: usize = 1024;
 /// The fused op: `x (n, k)`, `w (k, m)`, `b (m)` → `(n, m)`.
 #[derive(Clone, Copy)]
 pub struct Linear {
-    pub relu: bool,
+    pub activation: Activation,
 }
 
-fn forward<T: Real>(x: &[T], w: &[T], b: &[T], n: usize, k: usize, m: usize, relu: bool) -> Vec<T> {
+fn forward<T: Real>(
+    x: &[T],
+    w: &[T],
+    b: &[T],
+    n: usize,
+    k: usize,
+    m: usize,
+    act: Activation,
+) -> Vec<T> {
     let zero = T::from_f64(0.0);
     let mut out = vec![zero; n * m];
     out.par_chunks_mut(BLOCK_ROWS * m)
@@ -43,7 +53,7 @@ fn forward<T: Real>(x: &[T], w: &[T], b: &[T], n: usize, k: usize, m: usize, rel
                 m,
                 k,
             );
-            bias_relu(dst, b, relu);
+            bias_activation(dst, b, act);
         });
     out
 }
@@ -58,17 +68,11 @@ fn backward<T: Real>(
     n: usize,
     k: usize,
     m: usize,
-    relu: bool,
+    act: Activation,
 ) -> (Vec<T>, Vec<T>, Vec<T>) {
     let zero = T::from_f64(0.0);
-    let masked: Vec<T> = if relu {
-        g.iter()
-            .zip(y)
-            .map(|(&g, &y)| if y > zero { g } else { zero })
-            .collect()
-    } else {
-        g.to_vec()
-    };
+    let mut masked = g.to_vec();
+    scale_by_activation_slope(&mut masked, y, act);
     let mut dx = vec![zero; n * k];
     dx.par_chunks_mut(BLOCK_ROWS * k)
         .enumerate()
@@ -143,7 +147,7 @@ impl CustomOp3 for Linear {
                 contiguous::<T>(s2, l2)?,
                 contiguous::<T>(s3, l3)?,
             );
-            let out = forward(x, w, b, n, k, m, self.relu);
+            let out = forward(x, w, b, n, k, m, self.activation);
             Ok((T::to_cpu_storage_owned(out), Shape::from((n, m))))
         })
     }
@@ -167,7 +171,7 @@ impl CustomOp3 for Linear {
                 n,
                 k,
                 m,
-                self.relu,
+                self.activation,
             );
             Ok((
                 Some(Tensor::from_vec(dx, (n, k), x.device())?),
@@ -178,15 +182,16 @@ impl CustomOp3 for Linear {
     }
 }
 
-/// `relu?(x·w + b)` as one op.
-pub fn linear(x: &Tensor, w: &Tensor, b: &Tensor, relu: bool) -> Result<Tensor> {
+/// `activation(x·w + b)` as one op.
+pub fn linear(x: &Tensor, w: &Tensor, b: &Tensor, activation: Activation) -> Result<Tensor> {
     x.contiguous()?
-        .apply_op3(&w.contiguous()?, &b.contiguous()?, Linear { relu })
+        .apply_op3(&w.contiguous()?, &b.contiguous()?, Linear { activation })
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::model::kernels::LEAKY_SLOPE;
     use crate::model::testing::{
         assert_same_values_and_gradients, check_finite_differences, random_tensor, random_var,
     };
@@ -202,15 +207,21 @@ mod tests {
             random_var(&mut rng, &[k, m])?,
             random_var(&mut rng, &[m])?,
         );
-        for relu in [false, true] {
-            let fused = linear(x.as_tensor(), w.as_tensor(), b.as_tensor(), relu)?;
-            let mut composed = x
+        for act in [
+            Activation::Identity,
+            Activation::Relu,
+            Activation::LeakyRelu,
+        ] {
+            let fused = linear(x.as_tensor(), w.as_tensor(), b.as_tensor(), act)?;
+            let pre = x
                 .as_tensor()
                 .matmul(w.as_tensor())?
                 .broadcast_add(b.as_tensor())?;
-            if relu {
-                composed = composed.relu()?;
-            }
+            let composed = match act {
+                Activation::Identity => pre,
+                Activation::Relu => pre.relu()?,
+                Activation::LeakyRelu => candle_nn::ops::leaky_relu(&pre, LEAKY_SLOPE)?,
+            };
             assert_same_values_and_gradients(&fused, &composed, &[&x, &w, &b])?;
         }
         Ok(())
@@ -223,9 +234,11 @@ mod tests {
         let w = random_var(&mut rng, &[3, 4])?;
         let b = random_var(&mut rng, &[4])?;
         let g = random_tensor(&mut rng, &[6, 4])?;
-        check_finite_differences(&[&x, &w, &b], 1e-6, |a| {
-            (linear(&a[0], &a[1], &a[2], true)? * &g)?.sum_all()
-        })?;
+        for act in [Activation::Relu, Activation::LeakyRelu] {
+            check_finite_differences(&[&x, &w, &b], 1e-6, |a| {
+                (linear(&a[0], &a[1], &a[2], act)? * &g)?.sum_all()
+            })?;
+        }
         Ok(())
     }
 }

@@ -11,10 +11,15 @@
 //! 3. view: 300 view scores; embedding ← embedding + hidden (GSNet);
 //!    approach = −view[argmax].
 //! 4. (full) local region → tri-plane → occupancy of every query voxel →
-//!    shape feature at the predicted direction → refined view → shape feature
-//!    at the refined direction → grasp decoder.
+//!    shape feature at the predicted direction → refined view (with
+//!    `residual_refinement`: first view scores + a correction) → shape
+//!    feature at the refined direction → grasp decoder.
 //!    (no_occupancy) crop among grasp points → grasp decoder.
 //! 5. decode: argmax over 12 angles × 4 depths (spec §2.7).
+//!
+//! The view, refinement and grasp heads are `hidden → output` MLPs; with
+//! `Config::live_heads` their hidden layers are leaky and their output
+//! layers start at zero, which keeps them from dying in training.
 //!
 //! Training runs the same code in [`Mode::Train`] (batch-norm batch
 //! statistics, no folding) split where GSNet's training needs the labels:
@@ -34,6 +39,7 @@ use rand::{Rng, SeedableRng};
 use super::backbone::{Backbone, SparseGeometry};
 use super::config::{Config, Variant};
 use super::gather_add::gather_add;
+use super::kernels::Activation;
 use super::linear::linear;
 use super::output::{Inference, Occupancy};
 use super::params::{Builder, Dense, Mlp, Mode};
@@ -221,7 +227,11 @@ impl GraspNet {
         let backbone = Backbone::new(&root.pp("backbone"), &c.backbone)?;
         let graspable = Dense::new(&root.pp("graspable"), cp, 3)?;
         let view_hidden = Dense::new(&root.pp("view.hidden"), cp, cp)?;
-        let view_out = Dense::new(&root.pp("view.out"), cp, c.num_views)?;
+        let view_out = if c.live_heads {
+            Dense::zeroed(&root.pp("view.out"), cp, c.num_views)?
+        } else {
+            Dense::new(&root.pp("view.out"), cp, c.num_views)?
+        };
         let grasp_out = 2 * c.num_angles * c.num_depths;
         let (mut triplane, mut position, mut occupancy, mut shape, mut refine, mut crop) =
             (None, None, None, None, None, None);
@@ -245,21 +255,21 @@ impl GraspNet {
                 &c.set_abstraction,
                 c.group_all_at_origin,
             )?);
-            refine = Some(Mlp::new(
+            refine = Some(Mlp::head(
                 &root.pp("refine"),
                 c.shape_feature_channels(),
                 &[c.head_hidden, c.num_views],
-                false,
+                c.live_heads,
             )?);
         }
         if c.uses_crop() {
             crop = Some(Mlp::new(&root.pp("crop"), 3 + cp, &c.crop_mlp, true)?);
         }
-        let grasp = Mlp::new(
+        let grasp = Mlp::head(
             &root.pp("grasp"),
             c.grasp_feature_channels(),
             &[c.head_hidden, grasp_out],
-            false,
+            c.live_heads,
         )?;
         let views = (0..c.num_views)
             .map(|i| fibonacci_view(i, c.num_views))
@@ -408,7 +418,12 @@ impl GraspNet {
         timer.lap("graspable");
         let grasp_rows = Tensor::from_vec(grasp_rows.clone(), grasp_rows.len(), &Device::Cpu)?;
         let features = voxel_features.index_select(&grasp_rows, 0)?;
-        let hidden = self.view_hidden.forward_relu(&features)?;
+        let activation = if cfg.live_heads {
+            Activation::LeakyRelu
+        } else {
+            Activation::Relu
+        };
+        let hidden = self.view_hidden.forward_with(&features, activation)?;
         let view_scores = self.view_out.forward(&hidden)?;
         let grasp_features = (features + hidden)?;
         timer.lap("view");
@@ -615,7 +630,7 @@ impl GraspNet {
         let from_seed = s1.grasp_features.matmul(&w(cg, cp)?)?;
         let w_query = Tensor::cat(&[&w(0, cg)?, &w(cg + cp, pe)?], 0)?;
         let f_query = Tensor::cat(&[&parts.global, &parts.position], 1)?;
-        let pre = linear(&f_query, &w_query, &first.bias, false)?;
+        let pre = linear(&f_query, &w_query, &first.bias, Activation::Identity)?;
         let hidden = gather_add(&pre, &from_seed, &nearest, true)?;
         let logits = decoder.forward_from(&hidden, 1)?.squeeze(1)?;
         timer.lap("occupancy_decoder");
@@ -678,11 +693,14 @@ impl GraspNet {
             .to_vec1()?;
         let first = self.shape_features(s1, rotations, queries, &probability, &f_query)?;
         timer.lap("shape_feature");
-        let refined_scores = self
+        let mut refined_scores = self
             .refine
             .as_ref()
             .context("refine head missing")?
             .forward(&first)?;
+        if self.config.residual_refinement {
+            refined_scores = (s1.view_scores.detach() + refined_scores)?;
+        }
         let refined = match refined_rotations {
             Some(r) => r.to_vec(),
             None => self.approach_rotations(&refined_scores)?,

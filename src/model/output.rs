@@ -15,7 +15,40 @@ pub struct Inference {
     pub stage_ms: Vec<(&'static str, f64)>,
 }
 
+/// How varied one cloud's grasps are across its grasp points: a dead head
+/// (hidden units all off, README "The view heads were dead") gives one
+/// approach direction for every grasp point and scores from the bias alone.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct HeadSpread {
+    /// Distinct approach directions among the grasps.
+    pub distinct_approaches: usize,
+    /// Largest minus smallest grasp score.
+    pub score_range: f32,
+}
+
 impl Inference {
+    /// The spread of the heads' outputs over this cloud's grasps.
+    pub fn head_spread(&self) -> HeadSpread {
+        let approaches: std::collections::BTreeSet<[i32; 3]> = self
+            .grasps
+            .iter()
+            .map(|g| {
+                let a = g.rotation.column(0);
+                [a.x, a.y, a.z].map(|v| (v * 1e4).round() as i32)
+            })
+            .collect();
+        let (lo, hi) = self
+            .grasps
+            .iter()
+            .fold((f32::MAX, f32::MIN), |(lo, hi), g| {
+                (lo.min(g.score), hi.max(g.score))
+            });
+        HeadSpread {
+            distinct_approaches: approaches.len(),
+            score_range: if self.grasps.is_empty() { 0.0 } else { hi - lo },
+        }
+    }
+
     /// Query voxels per grasp point, the FLOP estimate's data-dependent count
     /// (`None` without occupancy or grasps).
     pub fn queries_per_grasp_point(&self) -> Option<f64> {
@@ -38,6 +71,34 @@ pub struct Occupancy {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::geometry::Matrix3;
+
+    #[test]
+    fn head_spread_counts_approaches_and_the_score_range() {
+        let grasp = |approach_angle: f32, score: f32| {
+            let (s, c) = approach_angle.sin_cos();
+            Grasp {
+                score,
+                rotation: Matrix3::new(c, -s, 0.0, s, c, 0.0, 0.0, 0.0, 1.0),
+                ..Grasp::default()
+            }
+        };
+        let dead = Inference {
+            grasps: vec![grasp(0.3, 0.5); 5],
+            ..Inference::default()
+        };
+        let spread = dead.head_spread();
+        assert_eq!(spread.distinct_approaches, 1);
+        assert_eq!(spread.score_range, 0.0);
+        let live = Inference {
+            grasps: vec![grasp(0.3, 0.5), grasp(0.3, 0.1), grasp(1.0, 0.9)],
+            ..Inference::default()
+        };
+        let spread = live.head_spread();
+        assert_eq!(spread.distinct_approaches, 2);
+        assert!((spread.score_range - 0.8).abs() < 1e-6);
+        assert_eq!(Inference::default().head_spread().score_range, 0.0);
+    }
 
     #[test]
     fn queries_per_grasp_point_counts_voxels_per_grasp() {

@@ -15,6 +15,7 @@ use candle_core::{DType, Device, Result, Tensor, Var};
 use rand::SeedableRng;
 use rand_distr::{Distribution, Normal};
 
+use super::kernels::Activation;
 use super::linear::linear;
 use super::plane_conv::plane_conv;
 use super::sparse::{KernelMap, sparse_conv};
@@ -126,13 +127,23 @@ impl Dense {
         })
     }
 
-    pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        linear(x, &self.weight, &self.bias, false)
+    /// All-zero weights and bias: a head's output layer with
+    /// `Config::live_heads`, which starts at 0 instead of a large random
+    /// output that Adam would first shrink by pushing the hidden units dead.
+    pub fn zeroed(b: &Builder, cin: usize, cout: usize) -> Result<Self> {
+        Ok(Self {
+            weight: b.constant("weight", &[cin, cout], 0.0)?,
+            bias: b.constant("bias", &[cout], 0.0)?,
+        })
     }
 
-    /// `relu(x·W + b)`, fused.
-    pub fn forward_relu(&self, x: &Tensor) -> Result<Tensor> {
-        linear(x, &self.weight, &self.bias, true)
+    pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        linear(x, &self.weight, &self.bias, Activation::Identity)
+    }
+
+    /// `activation(x·W + b)`, fused.
+    pub fn forward_with(&self, x: &Tensor, activation: Activation) -> Result<Tensor> {
+        linear(x, &self.weight, &self.bias, activation)
     }
 
     /// Input and output widths.
@@ -142,12 +153,13 @@ impl Dense {
     }
 }
 
-/// A stack of dense layers with ReLU after every layer (`relu_last`) or
-/// every layer but the last.
+/// A stack of dense layers with an activation (ReLU, or leaky ReLU in a live
+/// head) after every layer (`relu_last`) or every layer but the last.
 #[derive(Clone, Debug)]
 pub struct Mlp {
     pub layers: Vec<Dense>,
     relu_last: bool,
+    hidden: Activation,
 }
 
 impl Mlp {
@@ -158,7 +170,35 @@ impl Mlp {
             layers.push(Dense::new(&b.pp(i), c, w)?);
             c = w;
         }
-        Ok(Self { layers, relu_last })
+        Ok(Self {
+            layers,
+            relu_last,
+            hidden: Activation::Relu,
+        })
+    }
+
+    /// An output head (no activation after the last layer). `live`
+    /// (`Config::live_heads`): leaky-ReLU hidden layers and a zeroed output
+    /// layer, so no hidden unit can die and the head's output starts at 0.
+    pub fn head(b: &Builder, cin: usize, widths: &[usize], live: bool) -> Result<Self> {
+        if !live {
+            return Self::new(b, cin, widths, false);
+        }
+        let mut layers = Vec::with_capacity(widths.len());
+        let mut c = cin;
+        for (i, &w) in widths.iter().enumerate() {
+            layers.push(if i + 1 == widths.len() {
+                Dense::zeroed(&b.pp(i), c, w)?
+            } else {
+                Dense::new(&b.pp(i), c, w)?
+            });
+            c = w;
+        }
+        Ok(Self {
+            layers,
+            relu_last: false,
+            hidden: Activation::LeakyRelu,
+        })
     }
 
     pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
@@ -171,8 +211,12 @@ impl Mlp {
     pub fn forward_from(&self, x: &Tensor, start: usize) -> Result<Tensor> {
         let mut x = x.clone();
         for (i, layer) in self.layers.iter().enumerate().skip(start) {
-            let relu = self.relu_last || i + 1 < self.layers.len();
-            x = linear(&x, &layer.weight, &layer.bias, relu)?;
+            let act = if self.relu_last || i + 1 < self.layers.len() {
+                self.hidden
+            } else {
+                Activation::Identity
+            };
+            x = layer.forward_with(&x, act)?;
         }
         Ok(x)
     }
@@ -300,5 +344,32 @@ impl Conv2d {
     /// `conv(x) + b`, then ReLU when `relu`.
     pub fn forward(&self, x: &Tensor, relu: bool) -> Result<Tensor> {
         plane_conv(x, &self.weight, &self.bias, relu)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The gradient a head's first layer gets when every hidden unit is off
+    /// (pre-activation < 0): none through a ReLU, so such units stay dead;
+    /// some through the live heads' leaky ReLU, so they can come back.
+    fn first_layer_gradient_with_every_unit_off(live: bool) -> Result<f32> {
+        let b = Builder::new(1, DType::F32);
+        let head = Mlp::head(&b, 3, &[4, 2], live)?;
+        let vars = b.into_vars();
+        vars["0.bias"].set(&Tensor::full(-100f32, 4, &Device::Cpu)?)?;
+        vars["1.weight"].set(&Tensor::ones((4, 2), DType::F32, &Device::Cpu)?)?;
+        let x = Tensor::new(&[[0.1f32, -0.2, 0.3], [0.5, 0.4, -0.1]], &Device::Cpu)?;
+        let grads = head.forward(&x)?.sum_all()?.backward()?;
+        let g = grads.get(vars["0.weight"].as_tensor()).expect("a gradient");
+        g.abs()?.max_all()?.to_scalar::<f32>()
+    }
+
+    #[test]
+    fn live_heads_pass_gradient_to_units_that_are_off() -> Result<()> {
+        assert_eq!(first_layer_gradient_with_every_unit_off(false)?, 0.0);
+        assert!(first_layer_gradient_with_every_unit_off(true)? > 0.0);
+        Ok(())
     }
 }

@@ -25,7 +25,8 @@ use candle_core::{CpuStorage, CustomOp3, Layout, Result, Shape, Tensor, WithDTyp
 use rayon::prelude::*;
 
 use super::kernels::{
-    MatRef, Real, bias_relu, contiguous, matmul, relu_masked_grad, to_vec, with_real,
+    Activation, MatRef, Real, activation_grad, bias_activation, contiguous, matmul, to_vec,
+    with_real,
 };
 
 /// Output pixels per tile (whole rows; at least one row).
@@ -138,7 +139,7 @@ fn convolve<T: Real>(x: &[T], wmat: &[T], bias: &[T], d: &Dims, relu: bool) -> V
             }
             for (ty, out_row) in dst.chunks_mut(d.w * cout).enumerate() {
                 out_row.copy_from_slice(&acc[ty * wp * cout..(ty * wp + d.w) * cout]);
-                bias_relu(out_row, bias, relu);
+                bias_activation(out_row, bias, Activation::relu_if(relu));
             }
         });
     out
@@ -309,7 +310,7 @@ impl CustomOp3 for PlaneConv {
         let d = dims(x.shape(), w.shape(), b.shape())?;
         with_real!(x.dtype(), T, {
             let zero = T::from_f64(0.0);
-            let g = relu_masked_grad::<T>(grad, res, self.relu)?;
+            let g = activation_grad::<T>(grad, res, Activation::relu_if(self.relu))?;
             let wv = to_vec::<T>(w)?;
             let xv = to_vec::<T>(x)?;
             let back = d.with_channels(d.cout, d.cin);

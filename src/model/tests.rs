@@ -163,16 +163,33 @@ fn group_all_at_origin_keeps_the_weights_and_survives_a_weight_file() -> anyhow:
     check_full_variant_flag(&net, "group_all_at_origin", |c| c.group_all_at_origin)
 }
 
-/// A full-variant-only model flag that is on in `net`: a weight file keeps it
-/// (same results after loading), configs without the field (every file
-/// written before it) read as off, and `no_occupancy` refuses it by name.
+/// A full-variant-only model flag that is on in `net`: it passes
+/// [`check_model_flag`], and `no_occupancy` refuses it by name.
 fn check_full_variant_flag(
     net: &GraspNet,
     name: &str,
     flag: fn(&Config) -> bool,
 ) -> anyhow::Result<()> {
+    check_model_flag(net, name, flag)?;
+    let mut bad = serde_json::to_value(Config::tiny().with_variant(Variant::NoOccupancy))?;
+    bad[name] = serde_json::Value::Bool(true);
+    let bad: Config = serde_json::from_value(bad)?;
+    assert!(flag(&bad));
+    let err = GraspNet::new(bad, 0).unwrap_err().to_string();
+    assert!(err.contains(name), "{err}");
+    Ok(())
+}
+
+/// A model flag that is on in `net`: a weight file keeps it (same results
+/// after loading), and configs without the field (every file written before
+/// it) read as off.
+fn check_model_flag(net: &GraspNet, name: &str, flag: fn(&Config) -> bool) -> anyhow::Result<()> {
     assert!(flag(net.config()));
-    let dir = std::env::temp_dir().join(format!("occugrasp-{name}-test-{}", std::process::id()));
+    let dir = std::env::temp_dir().join(format!(
+        "occugrasp-{name}-{}-test-{}",
+        net.config().variant,
+        std::process::id()
+    ));
     std::fs::create_dir_all(&dir)?;
     let path = dir.join("flag.safetensors");
     net.save(&path)?;
@@ -186,13 +203,83 @@ fn check_full_variant_flag(
     assert!(json.get(name).is_none());
     let parsed: Config = serde_json::from_value(json)?;
     assert!(!flag(&parsed));
+    Ok(())
+}
 
-    let mut bad = serde_json::to_value(Config::tiny().with_variant(Variant::NoOccupancy))?;
-    bad[name] = serde_json::Value::Bool(true);
-    let bad: Config = serde_json::from_value(bad)?;
-    assert!(flag(&bad));
-    let err = GraspNet::new(bad, 0).unwrap_err().to_string();
-    assert!(err.contains(name), "{err}");
+/// The tiny preset with live heads and, for the full variant, residual refinement.
+fn tiny_live(variant: Variant) -> Config {
+    Config {
+        live_heads: true,
+        residual_refinement: variant == Variant::Full,
+        ..Config::tiny().with_variant(variant)
+    }
+}
+
+fn max_abs(net: &GraspNet, name: &str) -> anyhow::Result<f32> {
+    Ok(net.vars()[name]
+        .as_tensor()
+        .abs()?
+        .max_all()?
+        .to_scalar::<f32>()?)
+}
+
+#[test]
+fn live_heads_start_at_zero_and_survive_a_weight_file() -> anyhow::Result<()> {
+    for variant in [Variant::Full, Variant::NoOccupancy] {
+        let net = GraspNet::new(
+            Config {
+                live_heads: true,
+                ..Config::tiny().with_variant(variant)
+            },
+            9,
+        )?;
+        let mut outputs = vec!["view.out.weight", "view.out.bias", "grasp.1.weight"];
+        if variant == Variant::Full {
+            outputs.push("refine.1.weight");
+        }
+        for name in outputs {
+            assert_eq!(max_abs(&net, name)?, 0.0, "{variant}: {name}");
+        }
+        for name in ["view.hidden.weight", "grasp.0.weight"] {
+            assert!(max_abs(&net, name)? > 0.0, "{variant}: {name}");
+        }
+        // Same tensors as without the flag: only their starting values differ.
+        let plain = GraspNet::new(Config::tiny().with_variant(variant), 9)?;
+        let shapes = |n: &GraspNet| -> Vec<(String, Vec<usize>)> {
+            n.vars()
+                .iter()
+                .map(|(k, v)| (k.clone(), v.as_tensor().dims().to_vec()))
+                .collect()
+        };
+        assert_eq!(shapes(&net), shapes(&plain));
+        let c = &clouds(1)[0];
+        let out = net.infer(&[c], 1)?;
+        assert!(out[0].grasps.iter().all(|g| g.score == 0.0));
+        check_model_flag(&net, "live_heads", |c| c.live_heads)?;
+    }
+    Ok(())
+}
+
+#[test]
+fn residual_refinement_adds_the_refinement_to_the_first_views() -> anyhow::Result<()> {
+    let net = GraspNet::new(tiny_live(Variant::Full), 9)?;
+    check_full_variant_flag(&net, "residual_refinement", |c| c.residual_refinement)?;
+    let n_views = net.config().num_views;
+    // Non-trivial first views and a known correction: refined = first + 0.25.
+    let ramp: Vec<f32> = (0..n_views).map(|i| (i % 7) as f32 * 0.1).collect();
+    net.vars()["view.out.bias"].set(&Tensor::new(ramp.as_slice(), &Device::Cpu)?)?;
+    net.vars()["refine.1.bias"].set(&Tensor::full(0.25f32, n_views, &Device::Cpu)?)?;
+    let cloud = &clouds(1)[0];
+    let s1 = net.forward_stage1(&[cloud], 4, Mode::Train)?;
+    let m = s1.grasp_points[0].len();
+    let rotations = vec![Matrix3::identity(); m];
+    let region = net.local_region(&s1.grasp_points[0], &rotations);
+    let s2 = net.forward_stage2(&[cloud], &s1, &rotations, &[region], Some(&rotations))?;
+    let refined = s2.refined_view_scores.expect("full variant");
+    let diff = ((refined - (&s1.view_scores + 0.25)?)?.abs()?)
+        .max_all()?
+        .to_scalar::<f32>()?;
+    assert!(diff < 1e-6, "refined − (first + 0.25) = {diff}");
     Ok(())
 }
 
@@ -380,11 +467,50 @@ fn group_all_at_origin_training_forward_gradients_match_finite_differences() -> 
     check_gradients(tiny_with_group_all_at_origin(), &probes)
 }
 
+#[test]
+fn live_heads_training_forward_gradients_match_finite_differences() -> anyhow::Result<()> {
+    let probes = [
+        "view.hidden.weight",
+        "view.out.weight",
+        "view.out.bias",
+        "refine.0.weight",
+        "refine.1.weight",
+        "grasp.0.weight",
+        "grasp.1.weight",
+    ];
+    // Zeroed output layers would pass no gradient to the hidden layers (the
+    // leaky path): give them seeded non-zero values first. Without residual
+    // refinement: its stopped gradient is by design not the finite difference.
+    let config = Config {
+        residual_refinement: false,
+        ..tiny_live(Variant::Full)
+    };
+    let net = GraspNet::new_with_dtype(config, 3, DType::F64)?;
+    for (i, name) in ["view.out.weight", "refine.1.weight", "grasp.1.weight"]
+        .into_iter()
+        .enumerate()
+    {
+        let var = &net.vars()[name];
+        let values: Vec<f64> = (0..var.elem_count())
+            .map(|j| ((j * 7919 + i * 104_729) % 1000) as f64 / 5000.0 - 0.1)
+            .collect();
+        var.set(&Tensor::from_vec(
+            values,
+            var.as_tensor().shape(),
+            &Device::Cpu,
+        )?)?;
+    }
+    check_gradients_of(&net, &probes)
+}
+
 /// Backward against central finite differences on three elements of each probe.
 fn check_gradients(config: Config, probes: &[&str]) -> anyhow::Result<()> {
-    let net = GraspNet::new_with_dtype(config, 3, DType::F64)?;
+    check_gradients_of(&GraspNet::new_with_dtype(config, 3, DType::F64)?, probes)
+}
+
+fn check_gradients_of(net: &GraspNet, probes: &[&str]) -> anyhow::Result<()> {
     let cloud = table_scene(net.config().num_points, 42);
-    let loss = training_loss(&net, &cloud, 1)?;
+    let loss = training_loss(net, &cloud, 1)?;
     let grads = loss.backward()?;
     let eps = 1e-7;
     let mut checked = 0;
@@ -411,7 +537,7 @@ fn check_gradients(config: Config, probes: &[&str]) -> anyhow::Result<()> {
                 let mut v = base.clone();
                 v[idx] += delta;
                 var.set(&Tensor::from_vec(v, var.as_tensor().shape(), &Device::Cpu)?)?;
-                Ok(training_loss(&net, &cloud, 1)?.to_scalar::<f64>()?)
+                Ok(training_loss(net, &cloud, 1)?.to_scalar::<f64>()?)
             };
             let fd = (eval(eps)? - eval(-eps)?) / (2.0 * eps);
             var.set(&Tensor::from_vec(

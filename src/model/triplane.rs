@@ -25,6 +25,7 @@ use candle_core::{DType, Device, Result, Tensor};
 use rayon::prelude::*;
 
 use super::bilinear::bilinear;
+use super::kernels::Activation;
 use super::linear::linear;
 use super::params::{Builder, Conv2d, Mlp};
 use super::scatter_max::{ScatterPairs, scatter_max};
@@ -308,7 +309,7 @@ impl TriPlane {
                 &block,
                 &first.weight.narrow(0, i * ct, ct)?,
                 bias,
-                false,
+                Activation::Identity,
             )?);
         }
         let projected = Tensor::cat(&projected, 0)?.reshape((n_planes, h, w, c1))?;

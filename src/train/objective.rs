@@ -395,6 +395,48 @@ mod tests {
         assert!(last < 0.8 * first, "loss {first} -> {last}");
     }
 
+    /// The largest spread, over the views, of the view scores across the
+    /// grasp points of `sample`: 0 when the view head outputs one vector for
+    /// every grasp point (its hidden units dead).
+    fn view_score_spread(net: &GraspNet, sample: &TrainSample) -> f32 {
+        let s1 = net
+            .forward_stage1(&[&sample.points], 1, crate::model::Mode::Infer)
+            .unwrap();
+        let scores = s1.view_scores.to_vec2::<f32>().unwrap();
+        (0..scores[0].len())
+            .map(|v| {
+                let column = scores.iter().map(|row| row[v]);
+                let (lo, hi) =
+                    column.fold((f32::MAX, f32::MIN), |(lo, hi), x| (lo.min(x), hi.max(x)));
+                hi - lo
+            })
+            .fold(0.0, f32::max)
+    }
+
+    #[test]
+    fn live_view_heads_keep_telling_grasp_points_apart_in_training() {
+        let config = Config {
+            live_heads: true,
+            residual_refinement: true,
+            ..Config::tiny()
+        };
+        let mut objective = GraspObjective::new(GraspNet::new(config, 3).unwrap(), 500);
+        let mut adam = Adam::new(&objective.vars(), AdamParams::default()).unwrap();
+        let sample = cube_sample(Augmentation::identity());
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        for _ in 0..40 {
+            let parts = objective.loss(&sample, &mut rng).unwrap();
+            let loss = parts.total(&LossWeights::default()).unwrap();
+            adam.step(&loss.backward().unwrap()).unwrap();
+        }
+        objective.net.refresh_inference_weights().unwrap();
+        let spread = view_score_spread(&objective.net, &sample);
+        assert!(
+            spread > 1e-3,
+            "view scores spread {spread} across grasp points"
+        );
+    }
+
     #[test]
     fn view_sampling_follows_the_normalised_scores() {
         let mut rng = ChaCha8Rng::seed_from_u64(2);

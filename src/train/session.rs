@@ -60,6 +60,8 @@ fn model_config(args: &Options) -> anyhow::Result<Config> {
     let config = Config {
         grasp_crop: args.grasp_crop,
         group_all_at_origin: args.group_all_at_origin,
+        live_heads: args.live_heads,
+        residual_refinement: args.residual_refinement,
         ..Config::preset(&args.preset)?.with_variant(variant)
     };
     // Before the (slow) data opening; `GraspNet::new` checks it again.
