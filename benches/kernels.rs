@@ -32,6 +32,7 @@ use occugrasp::grasp::nms::{NmsConfig, grasp_nms};
 use occugrasp::grasp::views::{angle_bin, rotation_from_approach};
 use occugrasp::model::bilinear::bilinear;
 use occugrasp::model::gather_add::gather_add;
+use occugrasp::model::kernels::Activation;
 use occugrasp::model::linear::linear;
 use occugrasp::model::params::Builder;
 use occugrasp::model::plane_conv::plane_conv;
@@ -191,7 +192,7 @@ fn query_row_benches(c: &mut Criterion) {
     let w = random_tensor(&[48, 32], 11);
     let bias = random_tensor(&[32], 12);
     c.bench_function("linear_33936x48_to_32", |b| {
-        b.iter(|| black_box(linear(&x, &w, &bias, false).unwrap()))
+        b.iter(|| black_box(linear(&x, &w, &bias, Activation::Identity).unwrap()))
     });
     let pre = random_tensor(&[rows, 32], 13);
     let table = random_tensor(&[256, 32], 14);
