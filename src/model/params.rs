@@ -164,30 +164,32 @@ pub struct Mlp {
 
 impl Mlp {
     pub fn new(b: &Builder, cin: usize, widths: &[usize], relu_last: bool) -> Result<Self> {
-        let mut layers = Vec::with_capacity(widths.len());
-        let mut c = cin;
-        for (i, &w) in widths.iter().enumerate() {
-            layers.push(Dense::new(&b.pp(i), c, w)?);
-            c = w;
-        }
-        Ok(Self {
-            layers,
-            relu_last,
-            hidden: Activation::Relu,
-        })
+        Self::build(b, cin, widths, relu_last, Activation::Relu, false)
     }
 
     /// An output head (no activation after the last layer). `live`
     /// (`Config::live_heads`): leaky-ReLU hidden layers and a zeroed output
     /// layer, so no hidden unit can die and the head's output starts at 0.
     pub fn head(b: &Builder, cin: usize, widths: &[usize], live: bool) -> Result<Self> {
-        if !live {
-            return Self::new(b, cin, widths, false);
+        if live {
+            Self::build(b, cin, widths, false, Activation::LeakyRelu, true)
+        } else {
+            Self::build(b, cin, widths, false, Activation::Relu, false)
         }
+    }
+
+    fn build(
+        b: &Builder,
+        cin: usize,
+        widths: &[usize],
+        relu_last: bool,
+        hidden: Activation,
+        zero_last: bool,
+    ) -> Result<Self> {
         let mut layers = Vec::with_capacity(widths.len());
         let mut c = cin;
         for (i, &w) in widths.iter().enumerate() {
-            layers.push(if i + 1 == widths.len() {
+            layers.push(if zero_last && i + 1 == widths.len() {
                 Dense::zeroed(&b.pp(i), c, w)?
             } else {
                 Dense::new(&b.pp(i), c, w)?
@@ -196,8 +198,8 @@ impl Mlp {
         }
         Ok(Self {
             layers,
-            relu_last: false,
-            hidden: Activation::LeakyRelu,
+            relu_last,
+            hidden,
         })
     }
 
