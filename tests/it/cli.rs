@@ -138,3 +138,34 @@ fn model_info_survives_a_reader_that_closes_the_pipe() {
         String::from_utf8_lossy(&output.stderr)
     );
 }
+
+/// `occugrasp model heads`: the shipped default's heads tell grasp points
+/// apart (many approach directions per scene; dead heads give one), and a
+/// missing file is an error.
+#[test]
+fn model_heads_counts_the_shipped_defaults_approach_directions() {
+    let weights = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/models/occugrasp-cpu.safetensors"
+    );
+    let output = Command::new(env!("CARGO_BIN_EXE_occugrasp"))
+        .args([
+            "model", "heads", weights, "--scenes", "1", "--points", "5000",
+        ])
+        .output()
+        .expect("occugrasp runs");
+    let stdout = String::from_utf8_lossy(&output.stdout);
+    assert!(output.status.success(), "{stdout}");
+    let mean: f64 = stdout
+        .lines()
+        .find_map(|l| l.strip_prefix("mean: "))
+        .and_then(|l| l.split(' ').next())
+        .and_then(|v| v.parse().ok())
+        .unwrap_or_else(|| panic!("no mean line in {stdout}"));
+    assert!(mean > 10.0, "{mean} distinct approaches: {stdout}");
+    let missing = Command::new(env!("CARGO_BIN_EXE_occugrasp"))
+        .args(["model", "heads", "/nonexistent.safetensors"])
+        .output()
+        .expect("occugrasp runs");
+    assert!(!missing.status.success());
+}
