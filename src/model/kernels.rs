@@ -122,6 +122,11 @@ impl Activation {
         if relu { Self::Relu } else { Self::Identity }
     }
 
+    /// The hidden activation of a head: leaky when `live` (`Config::live_heads`).
+    pub fn head_hidden(live: bool) -> Self {
+        if live { Self::LeakyRelu } else { Self::Relu }
+    }
+
     /// Slope of the activation below zero (1 = identity).
     fn negative_slope<T: Real>(self) -> T {
         T::from_f64(match self {

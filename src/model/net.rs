@@ -418,12 +418,9 @@ impl GraspNet {
         timer.lap("graspable");
         let grasp_rows = Tensor::from_vec(grasp_rows.clone(), grasp_rows.len(), &Device::Cpu)?;
         let features = voxel_features.index_select(&grasp_rows, 0)?;
-        let activation = if cfg.live_heads {
-            Activation::LeakyRelu
-        } else {
-            Activation::Relu
-        };
-        let hidden = self.view_hidden.forward_with(&features, activation)?;
+        let hidden = self
+            .view_hidden
+            .forward_with(&features, Activation::head_hidden(cfg.live_heads))?;
         let view_scores = self.view_out.forward(&hidden)?;
         let grasp_features = (features + hidden)?;
         timer.lap("view");

@@ -171,11 +171,7 @@ impl Mlp {
     /// (`Config::live_heads`): leaky-ReLU hidden layers and a zeroed output
     /// layer, so no hidden unit can die and the head's output starts at 0.
     pub fn head(b: &Builder, cin: usize, widths: &[usize], live: bool) -> Result<Self> {
-        if live {
-            Self::build(b, cin, widths, false, Activation::LeakyRelu, true)
-        } else {
-            Self::build(b, cin, widths, false, Activation::Relu, false)
-        }
+        Self::build(b, cin, widths, false, Activation::head_hidden(live), live)
     }
 
     fn build(
