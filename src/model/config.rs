@@ -151,9 +151,9 @@ pub struct Config {
     /// The view, refinement and grasp heads have leaky-ReLU (0.1) hidden
     /// layers and zero-initialised output layers. Without it (He-normal
     /// output layers, ReLU), Adam first shrinks the heads' large random
-    /// outputs by pushing every hidden unit negative; the units die within a
-    /// few hundred steps and the view heads output their bias, one approach
-    /// view for every grasp point (README, "The view heads were dead").
+    /// outputs by pushing every hidden unit negative; the units die and the
+    /// view heads output their bias, one approach view for every grasp point
+    /// (README, "The view heads were dead").
     /// Off in every preset so that older runs resume; files written before it
     /// existed read as off.
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
