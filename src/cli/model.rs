@@ -146,10 +146,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             let (mut approaches, mut range) = (0.0, 0.0);
             for seed in 0..scenes {
                 let cloud = synthetic::table_scene(points, seed);
-                let spread = net.infer(&[&cloud], seed)?[0].head_spread();
+                let inference = &net.infer(&[&cloud], seed)?[0];
+                let spread = inference.head_spread();
                 super::print_stdout(&format!(
                     "scene {seed}: {} grasps, {} distinct approaches, score range {:.4}\n",
-                    net.config().num_grasp_points,
+                    inference.grasps.len(),
                     spread.distinct_approaches,
                     spread.score_range
                 ))?;

@@ -138,15 +138,21 @@ impl Activation {
 }
 
 /// Multiplies each gradient by the slope of the fused activation at its
-/// output `y` (0 where a ReLU clamped it).
+/// output `y`: a ReLU sets it to 0 where it clamped (a NaN gradient there
+/// included, as before leaky ReLU existed), a leaky ReLU scales it.
 pub fn scale_by_activation_slope<T: Real>(g: &mut [T], y: &[T], act: Activation) {
-    if act == Activation::Identity {
-        return;
-    }
     let (zero, slope) = (T::from_f64(0.0), act.negative_slope::<T>());
-    g.iter_mut()
-        .zip(y)
-        .for_each(|(g, &y)| *g = if y > zero { *g } else { *g * slope });
+    match act {
+        Activation::Identity => {}
+        Activation::Relu => g
+            .iter_mut()
+            .zip(y)
+            .for_each(|(g, &y)| *g = if y > zero { *g } else { zero }),
+        Activation::LeakyRelu => g
+            .iter_mut()
+            .zip(y)
+            .for_each(|(g, &y)| *g = if y > zero { *g } else { *g * slope }),
+    }
 }
 
 /// The upstream gradient of an op's output as a vector, through the fused
@@ -206,15 +212,18 @@ pub fn split_ranges(n: usize, parts: usize) -> Vec<std::ops::Range<usize>> {
 pub fn bias_activation<T: Real>(rows: &mut [T], bias: &[T], act: Activation) {
     let (zero, slope) = (T::from_f64(0.0), act.negative_slope::<T>());
     for row in rows.chunks_exact_mut(bias.len()) {
-        if act == Activation::Identity {
-            for (v, &b) in row.iter_mut().zip(bias) {
-                *v += b;
-            }
-        } else {
-            for (v, &b) in row.iter_mut().zip(bias) {
+        let pairs = row.iter_mut().zip(bias);
+        match act {
+            Activation::Identity => pairs.for_each(|(v, &b)| *v += b),
+            // 0, not s·0: a NaN stays clamped to 0 as it always was.
+            Activation::Relu => pairs.for_each(|(v, &b)| {
+                let s = *v + b;
+                *v = if s > zero { s } else { zero };
+            }),
+            Activation::LeakyRelu => pairs.for_each(|(v, &b)| {
                 let s = *v + b;
                 *v = if s > zero { s } else { s * slope };
-            }
+            }),
         }
     }
 }

@@ -33,7 +33,7 @@ impl Inference {
             .grasps
             .iter()
             .map(|g| {
-                let a = g.rotation.column(0);
+                let a = g.approach();
                 [a.x, a.y, a.z].map(|v| (v * 1e4).round() as i32)
             })
             .collect();

@@ -413,8 +413,13 @@ mod tests {
             .fold(0.0, f32::max)
     }
 
+    /// A smoke test of training the live-heads, residual-refinement config:
+    /// Adam steps run and the view scores still differ across grasp points.
+    /// It does not tell live heads from dead ones on this tiny sample (a ReLU
+    /// head passes too); `model::params::tests::
+    /// live_heads_pass_gradient_to_units_that_are_off` tests the mechanism.
     #[test]
-    fn live_view_heads_keep_telling_grasp_points_apart_in_training() {
+    fn a_live_heads_model_trains_and_its_view_scores_vary() {
         let config = Config {
             live_heads: true,
             residual_refinement: true,
