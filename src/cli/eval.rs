@@ -2,7 +2,7 @@
 //! or more stored splits of the synthetic benchmark.
 
 use crate::eval::planners::{
-    CollisionCheck, GraspFiles, GraspSource, ModelPlanner, Oracle, RandomPlanner,
+    CollisionCheck, GraspFiles, GraspSource, ModelPlanner, Oracle, RandomPlanner, RankedByQuality,
 };
 use crate::eval::run::{SplitResult, evaluate_dataset};
 use crate::synth::dataset::read_manifest;
@@ -52,6 +52,11 @@ pub struct Args {
     /// widths; the service's default is `planner::DEFAULT_WIDTH_MARGIN`).
     #[arg(long, default_value_t = 0.0)]
     pub width_margin: f32,
+    /// Re-score the planner's grasps by their true quality before ranking: the
+    /// AP its grasps allow when ranked perfectly (a diagnostic that reads the
+    /// scene; set against the plain AP it shows how much the ranking loses).
+    #[arg(long)]
+    pub rank_by_quality: bool,
     /// Most views scored per split.
     #[arg(long, default_value_t = usize::MAX)]
     pub views: usize,
@@ -133,6 +138,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 })
             }
         };
+        if args.rank_by_quality {
+            planner = Box::new(RankedByQuality { inner: planner });
+        }
         let total = (manifest.scenes * manifest.views).min(args.views);
         let bar = if args.json {
             ProgressBar::hidden()

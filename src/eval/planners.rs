@@ -2,6 +2,7 @@
 //! grasp files, and (through [`GraspSource`]) any in-process planner such as
 //! the model.
 
+use crate::eval::view::ViewJudge;
 use crate::geometry::workspace::sample_points;
 use crate::geometry::{Isometry3, Point3, Vector3};
 use crate::grasp::collision::TablePlane;
@@ -40,6 +41,18 @@ pub struct ViewInput<'a> {
     pub collider: &'a SceneCollider,
     /// The library objects, by library index.
     pub models: &'a [ObjectModel],
+}
+
+impl ViewInput<'_> {
+    /// The evaluator's judge of this view (exact scene geometry).
+    pub fn judge(&self) -> ViewJudge<'_> {
+        ViewJudge {
+            scene: self.scene,
+            collider: self.collider,
+            models: self.models,
+            table_from_camera: self.table_from_camera,
+        }
+    }
 }
 
 /// A planner under evaluation: camera-frame grasps (and optionally occupancy)
@@ -112,13 +125,7 @@ impl GraspSource for Oracle {
                     translation: (camera_from_object * labels.labels.points[p]).coords,
                     object_id: object.id as i32,
                 };
-                let judge = crate::eval::view::ViewJudge {
-                    scene: view.scene,
-                    collider: view.collider,
-                    models: view.models,
-                    table_from_camera: view.table_from_camera,
-                };
-                let gripper = judge.gripper_pose(&grasp);
+                let gripper = view.judge().gripper_pose(&grasp);
                 if !view.collider.collides(&gripper, None) && !view.collider.is_empty(&gripper) {
                     grasps.push(grasp);
                 }
@@ -220,6 +227,43 @@ impl GraspSource for GraspFiles {
     }
 }
 
+/// Another planner's grasps re-scored by the evaluator's own judgement, so
+/// that they are ranked perfectly: the AP its candidates allow. Set against
+/// the planner's AP it splits a shortfall into proposing poor grasps and
+/// ranking good ones low (a diagnostic, not a planner: it reads the scene).
+/// A grasp that holds at μ scores 1.3 − μ, one that fails −1; a thousandth of
+/// the planner's own score breaks ties in the planner's order.
+pub struct RankedByQuality<'a> {
+    /// The planner whose grasps are re-scored.
+    pub inner: Box<dyn GraspSource + 'a>,
+}
+
+/// Score of a grasp of quality `quality` (μ, or −1) when ranked perfectly.
+pub fn quality_rank_score(quality: f32, own_score: f32) -> f32 {
+    let rank = if quality > 0.0 { 1.3 - quality } else { -1.0 };
+    rank + 1e-3 * own_score.clamp(0.0, 1.0)
+}
+
+impl GraspSource for RankedByQuality<'_> {
+    fn name(&self) -> String {
+        format!("{} ranked by quality", self.inner.name())
+    }
+
+    fn plan(&mut self, view: &ViewInput) -> anyhow::Result<Inference> {
+        let mut inference = self.inner.plan(view)?;
+        let judge = view.judge();
+        for grasp in &mut inference.grasps {
+            let clipped = Grasp {
+                width: grasp.width.clamp(0.0, MAX_WIDTH),
+                ..*grasp
+            };
+            let (_, quality) = judge.judge(&clipped, judge.object_of(&clipped));
+            grasp.score = quality_rank_score(quality, grasp.score);
+        }
+        Ok(inference)
+    }
+}
+
 /// The collision check applied to the model's grasps before scoring (the
 /// paper's "+CD" rows; the server's `collision_check` is the `occupancy`
 /// check for the full model and `observed` for the ablation).
@@ -306,6 +350,18 @@ impl GraspSource for ModelPlanner<'_> {
 mod tests {
     use super::*;
     use crate::geometry::UnitQuaternion;
+
+    #[test]
+    fn perfect_ranking_puts_lower_mu_first_and_failures_last_whatever_the_own_score() {
+        let order = [
+            quality_rank_score(0.2, 0.0),
+            quality_rank_score(0.4, 1.0),
+            quality_rank_score(1.2, 5.0),
+            quality_rank_score(-1.0, 1.0),
+            quality_rank_score(-1.0, 0.0),
+        ];
+        assert!(order.windows(2).all(|w| w[0] > w[1]), "{order:?}");
+    }
 
     #[test]
     fn the_table_plane_in_camera_measures_height_above_the_table() {

@@ -3,7 +3,7 @@
 use crate::eval::ap::ApAccumulator;
 use crate::eval::occupancy::OccupancyCounts;
 use crate::eval::planners::{GraspSource, ViewInput};
-use crate::eval::view::{OutcomeCounts, ViewJudge};
+use crate::eval::view::OutcomeCounts;
 use crate::geometry::Point3;
 use crate::synth::collide::SceneCollider;
 use crate::synth::dataset::{ObjectSource, load_scene, load_view, read_manifest};
@@ -90,13 +90,7 @@ pub fn evaluate_dataset(
             };
             let inference = planner.plan(&input)?;
             let started = Instant::now();
-            let judge = ViewJudge {
-                scene: &loaded.scene,
-                collider: &collider,
-                models: source.models(),
-                table_from_camera: view.table_from_camera,
-            };
-            let score = judge.score(&inference.grasps);
+            let score = input.judge().score(&inference.grasps);
             result.ap.add(&score.precision);
             result.outcomes.merge(&score.outcomes);
             result.grasps += inference.grasps.len();
@@ -117,9 +111,30 @@ pub fn evaluate_dataset(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::eval::planners::{CollisionCheck, ModelPlanner, Oracle, RandomPlanner};
+    use crate::eval::planners::{
+        CollisionCheck, ModelPlanner, Oracle, RandomPlanner, RankedByQuality,
+    };
     use crate::synth::dataset::generate_all;
     use crate::synth::dataset::tests::{ToySource, toy_manifest};
+
+    /// The random planner's grasps scored above the oracle's.
+    struct RandomFirst {
+        random: RandomPlanner,
+        oracle: Oracle,
+    }
+
+    impl GraspSource for RandomFirst {
+        fn name(&self) -> String {
+            "random above oracle".into()
+        }
+
+        fn plan(&mut self, view: &ViewInput) -> anyhow::Result<crate::model::output::Inference> {
+            let mut inference = self.random.plan(view)?;
+            inference.grasps.iter_mut().for_each(|g| g.score += 2.0);
+            inference.grasps.extend(self.oracle.plan(view)?.grasps);
+            Ok(inference)
+        }
+    }
 
     #[test]
     fn planners_run_end_to_end_on_a_stored_split() {
@@ -143,6 +158,23 @@ mod tests {
         let mut random = RandomPlanner { count: 64, seed: 0 };
         let rr = evaluate_dataset(&dir, &source, &mut random, 10, &|| {}).unwrap();
         assert!(rr.ap.ap() <= r.ap.ap());
+        // Random grasps ranked above the oracle's bury them; ranked by their
+        // quality the oracle's come first again, and none is dropped.
+        let buried = || RandomFirst {
+            random: RandomPlanner { count: 64, seed: 0 },
+            oracle: Oracle {
+                per_object: 100,
+                seed: 0,
+            },
+        };
+        let rb = evaluate_dataset(&dir, &source, &mut buried(), 10, &|| {}).unwrap();
+        let mut ranked = RankedByQuality {
+            inner: Box::new(buried()),
+        };
+        let rq = evaluate_dataset(&dir, &source, &mut ranked, 10, &|| {}).unwrap();
+        assert!(rb.ap.ap() < r.ap.ap(), "{} vs {}", rb.ap.ap(), r.ap.ap());
+        assert!(rq.ap.ap() >= r.ap.ap(), "{} vs {}", rq.ap.ap(), r.ap.ap());
+        assert_eq!(rq.grasps, rb.grasps);
         let net =
             crate::model::net::GraspNet::new(crate::model::config::Config::tiny(), 0).unwrap();
         let mut model = ModelPlanner {

@@ -145,6 +145,13 @@ impl ViewJudge<'_> {
         }
     }
 
+    /// The object a grasp is on: the owner of the model point nearest its
+    /// centre (spec §5 step 2; 0 when the scene has none).
+    pub fn object_of(&self, grasp: &Grasp) -> u16 {
+        let centre = self.table_from_camera * Point3::from(grasp.translation);
+        self.collider.nearest_object(&centre).unwrap_or(0)
+    }
+
     /// The outcome and quality (μ, or −1) of one grasp against `object_id`
     /// (spec §5 steps 5–6).
     pub fn judge(&self, grasp: &Grasp, object_id: u16) -> (Outcome, f32) {
@@ -201,13 +208,7 @@ impl ViewJudge<'_> {
             .into_iter()
             .map(|i| clipped[i])
             .collect();
-        let objects: Vec<u16> = kept
-            .iter()
-            .map(|g| {
-                let t = self.table_from_camera * Point3::from(g.translation);
-                self.collider.nearest_object(&t).unwrap_or(0)
-            })
-            .collect();
+        let objects: Vec<u16> = kept.iter().map(|g| self.object_of(g)).collect();
         let scores: Vec<f32> = kept.iter().map(|g| g.score).collect();
         let ranked_index = select_ranked(&scores, &objects);
         let ranked: Vec<Grasp> = ranked_index

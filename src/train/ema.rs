@@ -6,7 +6,8 @@
 //! moves by up to 2 between checkpoints a few hundred steps apart. The average
 //! `w̄ ← d·w̄ + (1 − d)·w` after every update spans the last ~1/(1 − d) steps,
 //! a candidate to evaluate beside single checkpoints (in session 6 it did not
-//! beat them: README). It never feeds back into training, so it
+//! beat them; in session 12 it did, and the shipped weights are averages:
+//! README). It never feeds back into training, so it
 //! is not part of a run's identity: it lives in the checkpoint (`ema.<name>`),
 //! and `occugrasp train --export --ema` writes it as a weight file. Every
 //! parameter is averaged, batch-norm running statistics included.
@@ -24,12 +25,15 @@ pub struct Ema {
 
 impl Ema {
     /// Starts the average at the current weights (a copy: an f32 `to_dtype`
-    /// alone would share the variable's storage).
+    /// alone would share the variable's storage). Detached, as in `update`.
     pub fn new(vars: &BTreeMap<String, Var>, decay: f64) -> anyhow::Result<Self> {
         check_decay(decay)?;
         let shadow = vars
             .iter()
-            .map(|(name, var)| Ok((name.clone(), var.as_tensor().to_dtype(DType::F32)?.copy()?)))
+            .map(|(name, var)| {
+                let weights = var.as_tensor().detach().to_dtype(DType::F32)?.copy()?;
+                Ok((name.clone(), weights))
+            })
             .collect::<anyhow::Result<_>>()?;
         Ok(Self { decay, shadow })
     }
@@ -50,13 +54,16 @@ impl Ema {
         Ok(Self { decay, shadow })
     }
 
-    /// Folds the current weights into the average.
+    /// Folds the current weights into the average. The weights are read
+    /// detached: arithmetic on a variable records its graph, and each new
+    /// average would hold the one before it, every step's tensors alive
+    /// (about 7 MB a step for the `cpu` model, until the kernel kills it).
     pub fn update(&mut self, vars: &BTreeMap<String, Var>) -> anyhow::Result<()> {
         for (name, shadow) in &mut self.shadow {
             let var = vars
                 .get(name)
                 .with_context(|| format!("no parameter `{name}`"))?;
-            let current = var.as_tensor().to_dtype(DType::F32)?;
+            let current = var.as_tensor().detach().to_dtype(DType::F32)?;
             *shadow = ((&*shadow * self.decay)? + (current * (1.0 - self.decay))?)?;
         }
         Ok(())
@@ -107,6 +114,18 @@ mod tests {
         assert_eq!(values(&ema), vec![2.0, -1.0]);
         ema.update(&v).unwrap();
         assert_eq!(values(&ema), vec![2.75, -0.25]);
+    }
+
+    #[test]
+    fn the_average_keeps_no_graph_back_to_the_weights() {
+        let v = vars(&[1.0, -2.0]);
+        let mut ema = Ema::new(&v, 0.5).unwrap();
+        assert!(!ema.weights()["w"].track_op());
+        ema.update(&v).unwrap();
+        assert!(
+            !ema.weights()["w"].track_op(),
+            "a tracked average chains every step's tensors"
+        );
     }
 
     #[test]
