@@ -239,7 +239,7 @@ pub struct RankedByQuality<'a> {
 }
 
 /// Score of a grasp of quality `quality` (μ, or −1) when ranked perfectly.
-pub fn quality_rank_score(quality: f32, own_score: f32) -> f32 {
+fn quality_rank_score(quality: f32, own_score: f32) -> f32 {
     let rank = if quality > 0.0 { 1.3 - quality } else { -1.0 };
     rank + 1e-3 * own_score.clamp(0.0, 1.0)
 }
@@ -253,11 +253,8 @@ impl GraspSource for RankedByQuality<'_> {
         let mut inference = self.inner.plan(view)?;
         let judge = view.judge();
         for grasp in &mut inference.grasps {
-            let clipped = Grasp {
-                width: grasp.width.clamp(0.0, MAX_WIDTH),
-                ..*grasp
-            };
-            let (_, quality) = judge.judge(&clipped, judge.object_of(&clipped));
+            // The judge's gripper pose clips the width, as the scorer does.
+            let (_, quality) = judge.judge(grasp, judge.object_of(grasp));
             grasp.score = quality_rank_score(quality, grasp.score);
         }
         Ok(inference)

@@ -57,7 +57,7 @@ impl Ema {
     /// Folds the current weights into the average. The weights are read
     /// detached: arithmetic on a variable records its graph, and each new
     /// average would hold the one before it, every step's tensors alive
-    /// (about 7 MB a step for the `cpu` model, until the kernel kills it).
+    /// (three copies of the weights a step, until the kernel kills it).
     pub fn update(&mut self, vars: &BTreeMap<String, Var>) -> anyhow::Result<()> {
         for (name, shadow) in &mut self.shadow {
             let var = vars
