@@ -1,7 +1,13 @@
 //! From a raw cloud and per-request options to a ranked grasp list:
 //! preprocessing ([`crate::geometry::workspace`]), the model, then the
-//! post-processing chain NMS → approach cone → max opening → min score →
-//! target mask → collision check → top-k, counting what each stage removed.
+//! post-processing chain approach cone → max opening → min score → (target
+//! mask, collision check, NMS, top-k together), counting what each stage
+//! removed. A grasp the filters drop suppresses no neighbour in NMS (as GSNet
+//! checks collisions before the benchmark's NMS): the target mask and the
+//! collision check run inside NMS, best grasp first, on the grasps it would
+//! keep, until `max_grasps` are kept ([`crate::grasp::nms::select`]); so a
+//! grasp is counted at the first stage that removed it, in the order NMS,
+//! target, collision, and what was never reached under `top_k`.
 //!
 //! [`Planner::plan_batch`] is synchronous and transport-free: the service's
 //! batcher calls it on a worker thread, and `occugrasp eval --planner model`
@@ -16,7 +22,7 @@ use rayon::prelude::*;
 use crate::geometry::workspace::{self, Crop, CropMode};
 use crate::geometry::{Isometry3, Matrix3, Point3, Vector3};
 use crate::grasp::collision::{CollisionConfig, CollisionDetector, TablePlane};
-use crate::grasp::nms::{NmsConfig, nms_grasps};
+use crate::grasp::nms::{NmsConfig, select};
 use crate::grasp::{Grasp, MAX_WIDTH, widen};
 use crate::model::{Inference, Occupancy};
 
@@ -287,13 +293,6 @@ impl Planner {
             ..Removed::default()
         };
         let not_finite = retain_count(&mut grasps, |g| g.score.is_finite());
-        let before = grasps.len();
-        let nms = NmsConfig {
-            translation: NMS_TRANSLATION,
-            rotation: NMS_ROTATION,
-        };
-        grasps = nms_grasps(&grasps, &nms);
-        removed.nms = before - grasps.len();
         if let Some(cone) = cone_in_camera(options) {
             removed.approach_cone = retain_count(&mut grasps, |g| within_cone(g, &cone));
         }
@@ -311,27 +310,55 @@ impl Planner {
         if let Some(min_score) = options.min_score {
             removed.min_score += retain_count(&mut grasps, |g| g.score >= min_score);
         }
-        if let (Some(target), Some(labels)) = (options.target_label, &input.labels) {
-            let target_points: Vec<Point3> = cloud
-                .source_index
-                .iter()
-                .zip(&cloud.points)
-                .filter(|(source, _)| labels[**source] == target)
-                .map(|(_, p)| *p)
-                .collect();
-            removed.target = retain_count(&mut grasps, |g| closes_on_any(g, &target_points));
-        }
+        let target_points: Option<Vec<Point3>> = match (options.target_label, &input.labels) {
+            (Some(target), Some(labels)) => Some(
+                cloud
+                    .source_index
+                    .iter()
+                    .zip(&cloud.points)
+                    .filter(|(source, _)| labels[**source] == target)
+                    .map(|(_, p)| *p)
+                    .collect(),
+            ),
+            _ => None,
+        };
+        let collision_free = options
+            .collision_check
+            .then(|| collision_free(cloud, inference.occupancy.as_ref()));
+        // The target and collision tests run inside NMS, on the grasps it
+        // would keep, until max_grasps are kept: the same grasps as testing
+        // all of them first, at a fraction of the cost (the model reads
+        // several grasps out of each grasp point).
+        let (mut off_target, mut colliding) = (0, 0);
+        let nms = NmsConfig {
+            translation: NMS_TRANSLATION,
+            rotation: NMS_ROTATION,
+        };
+        let selection = select(&grasps, &nms, options.max_grasps, |g| {
+            if let Some(points) = &target_points
+                && !closes_on_any(g, points)
+            {
+                off_target += 1;
+                return false;
+            }
+            if let Some(free) = &collision_free
+                && !free(g)
+            {
+                colliding += 1;
+                return false;
+            }
+            true
+        });
+        removed.target = off_target;
+        removed.collision = colliding;
+        removed.nms = selection.suppressed;
+        removed.top_k = selection.unvisited;
         let collision = if options.collision_check {
-            removed.collision = retain_count(
-                &mut grasps,
-                collision_free(cloud, inference.occupancy.as_ref()),
-            );
             CollisionStatus::Applied
         } else {
             CollisionStatus::NotRequested
         };
-        removed.top_k = grasps.len().saturating_sub(options.max_grasps);
-        grasps.truncate(options.max_grasps);
+        let grasps: Vec<Grasp> = selection.kept.iter().map(|&i| grasps[i]).collect();
         let grasps = grasps
             .into_iter()
             .map(|grasp| PlannedGrasp {
@@ -391,7 +418,7 @@ const TABLE_TOLERANCE: f32 = 0.005;
 fn collision_free(
     cloud: &workspace::Preprocessed,
     occupancy: Option<&Occupancy>,
-) -> impl Fn(&Grasp) -> bool {
+) -> impl Fn(&Grasp) -> bool + use<> {
     let table = cloud.table.map(|plane| TablePlane {
         normal: plane.normal,
         offset: -plane.offset,
@@ -527,6 +554,69 @@ mod tests {
             translation,
             object_id: -1,
         }
+    }
+
+    /// A model that returns the same grasps for every cloud.
+    struct FixedGrasps(Vec<Grasp>);
+
+    impl GraspModel for FixedGrasps {
+        fn info(&self) -> ModelInfo {
+            ModelInfo {
+                model_id: "fixed".to_owned(),
+                preset: "test".to_owned(),
+                variant: "test".to_owned(),
+                weights: "none".to_owned(),
+                untrained: false,
+                num_points: 64,
+            }
+        }
+
+        fn infer(&self, clouds: &[&[Point3]], _seed: u64) -> anyhow::Result<Vec<Inference>> {
+            Ok(clouds
+                .iter()
+                .map(|_| Inference {
+                    grasps: self.0.clone(),
+                    grasp_points: self.0.len(),
+                    ..Inference::default()
+                })
+                .collect())
+        }
+    }
+
+    #[test]
+    fn a_grasp_the_collision_check_drops_suppresses_no_neighbour() {
+        // The best grasp's right finger (y in (0.025, 0.035), x in (-0.04,
+        // 0.02)) runs through a row of points; its neighbour 2 cm higher
+        // (inside NMS's 3 cm, same rotation) clears them.
+        let colliding = grasp(0.9, Vector3::new(0.0, 0.0, 0.5), Matrix3::identity());
+        let clear = grasp(0.8, Vector3::new(0.0, 0.0, 0.52), Matrix3::identity());
+        let cloud: Vec<Point3> = (0..64)
+            .map(|i| Point3::new(-0.03 + 0.01 * (i % 5) as f32, 0.03, 0.5))
+            .collect();
+        let planner =
+            Planner::new(Arc::new(FixedGrasps(vec![colliding, clear]))).with_min_points(1);
+        let crop = Crop::camera_aligned(Point3::new(-1.0, -1.0, 0.0), Point3::new(1.0, 1.0, 1.0));
+        let plan = |collision_check| {
+            let input = PlanInput {
+                cloud: cloud.clone(),
+                labels: None,
+                options: PlanOptions {
+                    collision_check,
+                    workspace: Some(crop),
+                    width_margin: 0.0,
+                    ..PlanOptions::default()
+                },
+            };
+            planner.plan(&input).unwrap()
+        };
+        let checked = plan(true);
+        assert_eq!(checked.grasps.len(), 1);
+        assert_eq!(checked.grasps[0].grasp, clear);
+        assert_eq!((checked.removed.collision, checked.removed.nms), (1, 0));
+        let unchecked = plan(false);
+        assert_eq!(unchecked.grasps.len(), 1);
+        assert_eq!(unchecked.grasps[0].grasp, colliding);
+        assert_eq!(unchecked.removed.nms, 1);
     }
 
     #[test]

@@ -5,6 +5,7 @@ use crate::eval::planners::{
     CollisionCheck, GraspFiles, GraspSource, ModelPlanner, Oracle, RandomPlanner, RankedByQuality,
 };
 use crate::eval::run::{SplitResult, evaluate_dataset};
+use crate::model::Readout;
 use crate::synth::dataset::read_manifest;
 use crate::synth::library::{LibrarySource, SplitArg};
 use anyhow::Context;
@@ -57,6 +58,14 @@ pub struct Args {
     /// scene; set against the plain AP it shows how much the ranking loses).
     #[arg(long)]
     pub rank_by_quality: bool,
+    /// Grasps read out per grasp point of `--planner model`, its best (angle,
+    /// depth) bins (1: the paper's arg-max; default: the service's read-out).
+    #[arg(long, default_value_t = Readout::default().candidates_per_point)]
+    pub candidates_per_point: usize,
+    /// Score `--planner model` grasps by the grasp head alone, as the paper
+    /// does, not weighted by the point's graspness (the service's default).
+    #[arg(long)]
+    pub unweighted_scores: bool,
     /// Most views scored per split.
     #[arg(long, default_value_t = usize::MAX)]
     pub views: usize,
@@ -95,8 +104,14 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         "--width-margin must lie in {:?} m",
         crate::planner::WIDTH_MARGIN_RANGE
     );
+    let readout = Readout {
+        candidates_per_point: args.candidates_per_point,
+        graspness_weighted: !args.unweighted_scores,
+    };
     let net = match (args.planner, &args.weights) {
-        (PlannerArg::Model, Some(path)) => Some(crate::model::net::GraspNet::load(path)?),
+        (PlannerArg::Model, Some(path)) => {
+            Some(crate::model::net::GraspNet::load(path)?.with_readout(readout)?)
+        }
         _ => None,
     };
     let mut results: Vec<SplitResult> = Vec::new();

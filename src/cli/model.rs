@@ -17,7 +17,7 @@ use std::time::Instant;
 use clap::Subcommand;
 
 use crate::model::flops::ASSUMED_QUERIES_PER_POINT;
-use crate::model::{Config, GraspNet, Variant, synthetic};
+use crate::model::{Config, GraspNet, Readout, Variant, synthetic};
 
 /// Arguments of `occugrasp model`.
 #[derive(Debug, clap::Args)]
@@ -127,8 +127,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                     .map(|(n, t)| format!("{n} {t:.1}"))
                     .collect();
                 super::print_stdout(&format!(
-                    "run {i}: {ms:.1} ms, {} grasps, {queries} query voxels ({occupied} p>=0.5); stages ms: {}\n",
+                    "run {i}: {ms:.1} ms, {} grasps of {} grasp points, {queries} query voxels ({occupied} p>=0.5); stages ms: {}\n",
                     inf.grasps.len(),
+                    inf.grasp_points,
                     stages.join(", ")
                 ))?;
             }
@@ -142,7 +143,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             scenes,
             points,
         } => {
-            let net = GraspNet::load(&weights)?;
+            // The head's own outputs: one arg-max grasp per point, unweighted.
+            let net = GraspNet::load(&weights)?.with_readout(Readout::PAPER)?;
             let (mut approaches, mut range) = (0.0, 0.0);
             for seed in 0..scenes {
                 let cloud = synthetic::table_scene(points, seed);

@@ -132,6 +132,7 @@ impl GraspSource for Oracle {
             }
         }
         Ok(Inference {
+            grasp_points: grasps.len(),
             grasps,
             occupancy: None,
             stage_ms: Vec::new(),
@@ -165,7 +166,7 @@ impl GraspSource for RandomPlanner {
             view.scene_index,
             view.view_index
         );
-        let grasps = (0..self.count)
+        let grasps: Vec<Grasp> = (0..self.count)
             .map(|_| {
                 let p: Point3 = points[rng.random_range(0..points.len())];
                 let jitter = Vector3::new(
@@ -185,6 +186,7 @@ impl GraspSource for RandomPlanner {
             })
             .collect();
         Ok(Inference {
+            grasp_points: grasps.len(),
             grasps,
             occupancy: None,
             stage_ms: Vec::new(),
@@ -220,6 +222,7 @@ impl GraspSource for GraspFiles {
         let grasps = crate::grasp::read_grasps_npy(&path)
             .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
         Ok(Inference {
+            grasp_points: grasps.len(),
             grasps,
             occupancy: None,
             stage_ms: Vec::new(),

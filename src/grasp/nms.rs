@@ -38,23 +38,60 @@ pub fn rotation_angle_between(a: &Grasp, b: &Grasp) -> f32 {
 /// `total_cmp` (a NaN score sorts above +∞, as `total_cmp` orders it); equal
 /// scores keep their input order.
 pub fn grasp_nms(grasps: &[Grasp], config: &NmsConfig) -> Vec<usize> {
+    select(grasps, config, usize::MAX, |_| true).kept
+}
+
+/// What [`select`] did with each grasp.
+#[derive(Clone, Debug, Default, PartialEq, Eq)]
+pub struct Selection {
+    /// Kept, best first.
+    pub kept: Vec<usize>,
+    /// Within the thresholds of a kept grasp (never shown to `accept`).
+    pub suppressed: usize,
+    /// Refused by `accept`.
+    pub refused: usize,
+    /// Not visited: `max_kept` grasps were kept before them.
+    pub unvisited: usize,
+}
+
+/// NMS among the grasps `accept` takes, stopping at `max_kept`: best score
+/// first (the order of [`grasp_nms`]), a grasp within the thresholds of a
+/// kept one is suppressed, any other is kept if `accept` takes it. The kept
+/// grasps are those of "drop what `accept` refuses, then NMS, then the best
+/// `max_kept`", but `accept` (e.g. a collision check) runs only on grasps
+/// that NMS would keep and only until `max_kept` are kept.
+pub fn select(
+    grasps: &[Grasp],
+    config: &NmsConfig,
+    max_kept: usize,
+    mut accept: impl FnMut(&Grasp) -> bool,
+) -> Selection {
     let mut order: Vec<usize> = (0..grasps.len()).collect();
     order.sort_by(|&i, &j| grasps[j].score.total_cmp(&grasps[i].score));
-    let mut kept: Vec<usize> = Vec::new();
+    let mut selection = Selection::default();
     let t2 = config.translation * config.translation;
-    'candidates: for &j in &order {
+    'candidates: for (visited, &j) in order.iter().enumerate() {
+        if selection.kept.len() >= max_kept {
+            selection.unvisited = order.len() - visited;
+            break;
+        }
         let g = &grasps[j];
-        for &i in &kept {
+        for &i in &selection.kept {
             let k = &grasps[i];
             if (k.translation - g.translation).norm_squared() < t2
                 && rotation_angle_between(k, g) < config.rotation
             {
+                selection.suppressed += 1;
                 continue 'candidates;
             }
         }
-        kept.push(j);
+        if accept(g) {
+            selection.kept.push(j);
+        } else {
+            selection.refused += 1;
+        }
     }
-    kept
+    selection
 }
 
 /// The grasps kept by NMS, best first.
@@ -95,6 +132,50 @@ mod tests {
         assert_eq!(&kept[..4], &[1, 2, 3, 6]);
         assert_eq!(kept.len(), 4);
         assert_eq!(nms_grasps(&grasps, &NmsConfig::default())[0].score, 0.9);
+    }
+
+    #[test]
+    fn select_equals_refusing_first_then_nms_then_the_best_few() {
+        let grasps: Vec<Grasp> = (0..40)
+            .map(|i| {
+                let f = i as f32;
+                grasp(
+                    (f * 0.37).sin(),
+                    [0.01 * (f % 7.0), 0.008 * (f % 5.0), 0.5],
+                    13.0 * f,
+                )
+            })
+            .collect();
+        let refuses = |g: &Grasp| g.translation.x > 0.035;
+        let config = NmsConfig::default();
+        let accepted: Vec<usize> = (0..grasps.len())
+            .filter(|&i| !refuses(&grasps[i]))
+            .collect();
+        let subset: Vec<Grasp> = accepted.iter().map(|&i| grasps[i]).collect();
+        let reference: Vec<usize> = grasp_nms(&subset, &config)
+            .into_iter()
+            .map(|i| accepted[i])
+            .collect();
+        assert!(reference.len() > 6, "{}", reference.len());
+        for max_kept in [1, 6, usize::MAX] {
+            let mut asked = 0;
+            let got = select(&grasps, &config, max_kept, |g| {
+                asked += 1;
+                !refuses(g)
+            });
+            let expected = &reference[..reference.len().min(max_kept)];
+            assert_eq!(got.kept, expected, "max_kept {max_kept}");
+            assert_eq!(asked, got.kept.len() + got.refused);
+            let total = got.kept.len() + got.suppressed + got.refused + got.unvisited;
+            assert_eq!(total, grasps.len());
+        }
+        // Stopping early asks about fewer grasps.
+        let mut asked = 0;
+        select(&grasps, &config, 1, |_| {
+            asked += 1;
+            true
+        });
+        assert_eq!(asked, 1);
     }
 
     #[test]

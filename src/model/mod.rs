@@ -38,7 +38,7 @@ pub mod weights;
 
 pub use config::{Config, Variant};
 pub use net::{GraspNet, Stage1, Stage2, select_grasp_points};
-pub use output::{Inference, Occupancy};
+pub use output::{Inference, Occupancy, Readout};
 pub use params::Mode;
 pub use region::QueryVoxels;
 

@@ -15,7 +15,9 @@
 //!    `residual_refinement`: first view scores + a correction) → shape
 //!    feature at the refined direction → grasp decoder.
 //!    (no_occupancy) crop among grasp points → grasp decoder.
-//! 5. decode: argmax over 12 angles × 4 depths (spec §2.7).
+//! 5. read-out ([`Readout`]): each grasp point's best bins of 12 angles ×
+//!    4 depths (the paper: the arg-max only, spec §2.7), scores weighted by
+//!    the point's graspness by default.
 //!
 //! The view, refinement and grasp heads are `hidden → output` MLPs; with
 //! `Config::live_heads` their hidden layers are leaky and their output
@@ -41,7 +43,7 @@ use super::config::{Config, Variant};
 use super::gather_add::gather_add;
 use super::kernels::Activation;
 use super::linear::linear;
-use super::output::{Inference, Occupancy};
+use super::output::{Inference, Occupancy, Readout};
 use super::params::{Builder, Dense, Mlp, Mode};
 use super::region::{Cylinder, QueryVoxels, nearest_points};
 use super::scatter_max::group_max;
@@ -201,6 +203,7 @@ pub struct GraspNet {
     crop: Option<Mlp>,
     grasp: Mlp,
     views: Vec<Vector3>,
+    readout: Readout,
 }
 
 impl std::fmt::Debug for GraspNet {
@@ -291,7 +294,30 @@ impl GraspNet {
             crop,
             grasp,
             views,
+            readout: Readout::default(),
         })
+    }
+
+    /// How [`Self::infer`] turns the grasp head's scores into grasps.
+    pub fn readout(&self) -> Readout {
+        self.readout
+    }
+
+    /// Sets the read-out of [`Self::infer`] (the weights are untouched).
+    /// More candidates per point than the head has bins read out every bin.
+    pub fn with_readout(mut self, readout: Readout) -> anyhow::Result<Self> {
+        anyhow::ensure!(
+            readout.candidates_per_point >= 1,
+            "candidates per point must be at least 1"
+        );
+        self.readout = readout;
+        Ok(self)
+    }
+
+    /// Grasps [`Self::infer`] returns per grasp point.
+    pub fn grasps_per_point(&self) -> usize {
+        let bins = self.config.num_angles * self.config.num_depths;
+        self.readout.candidates_per_point.min(bins)
     }
 
     /// The sizes this network was built with.
@@ -708,9 +734,9 @@ impl GraspNet {
         Ok((second, logits, refined_scores, refined))
     }
 
-    /// Inference on preprocessed clouds (cropped and sampled): one grasp per
-    /// grasp point (unsorted), the occupancy of every query voxel (full), and
-    /// per-stage times. Deterministic in (clouds, seed); each cloud's result is
+    /// Inference on preprocessed clouds (cropped and sampled): the grasps of
+    /// each grasp point by the [`Readout`] (unsorted), the occupancy of every
+    /// query voxel (full), and per-stage times. Deterministic in (clouds, seed); each cloud's result is
     /// the same alone or in a batch.
     pub fn infer(&self, clouds: &[&[Point3]], seed: u64) -> anyhow::Result<Vec<Inference>> {
         let mut timer = StageTimer::new();
@@ -748,17 +774,28 @@ impl GraspNet {
             ),
             None => None,
         };
+        let graspness: Vec<f32> = s1.graspness.to_dtype(DType::F32)?.to_vec1()?;
+        let k = self.readout.candidates_per_point;
+        let mut bins: Vec<usize> = Vec::with_capacity(scores.first().map_or(0, Vec::len));
         let mut out = Vec::with_capacity(clouds.len());
         let (mut seed_row, mut query_row) = (0, 0);
         for (b, gp) in s1.grasp_points.iter().enumerate() {
-            let grasps = gp
-                .iter()
-                .enumerate()
-                .map(|(j, g)| {
-                    let r = seed_row + j;
-                    self.decode(g, &s2.rotations[r], &scores[r], &widths[r])
-                })
-                .collect();
+            let point_offset = s1.geometry.point_offsets[b];
+            let mut grasps = Vec::with_capacity(gp.len() * k);
+            for (j, (point, &index)) in gp.iter().zip(&s1.grasp_indices[b]).enumerate() {
+                let r = seed_row + j;
+                let weight = if self.readout.graspness_weighted {
+                    graspness[point_offset + index as usize].max(0.0)
+                } else {
+                    1.0
+                };
+                best_bins(&scores[r], k, &mut bins);
+                for &bin in &bins {
+                    let mut grasp = self.grasp_at(point, &s2.rotations[r], bin, widths[r][bin]);
+                    grasp.score = scores[r][bin] * weight;
+                    grasps.push(grasp);
+                }
+            }
             seed_row += gp.len();
             let occupancy = probability.as_ref().map(|p| {
                 let q = &queries[b];
@@ -772,6 +809,7 @@ impl GraspNet {
             });
             out.push(Inference {
                 grasps,
+                grasp_points: gp.len(),
                 occupancy,
                 stage_ms: Vec::new(),
             });
@@ -783,20 +821,17 @@ impl GraspNet {
         Ok(out)
     }
 
-    /// One grasp from a grasp point's 12×4 scores and widths (spec §2.7).
-    fn decode(&self, point: &Point3, rot: &Matrix3, scores: &[f32], widths: &[f32]) -> Grasp {
+    /// The grasp of bin `bin` (angle-major over angles × depths) at a grasp
+    /// point with approach rotation `rot` and the bin's raw width (spec §2.7);
+    /// the score is the caller's.
+    fn grasp_at(&self, point: &Point3, rot: &Matrix3, bin: usize, raw_width: f32) -> Grasp {
         let d_n = self.config.num_depths;
-        let best = scores
-            .iter()
-            .enumerate()
-            .max_by(|a, b| a.1.total_cmp(b.1).then(b.0.cmp(&a.0)))
-            .map_or(0, |(i, _)| i);
-        let (a, d) = (best / d_n, best % d_n);
+        let (a, d) = (bin / d_n, bin % d_n);
         let angle = a as f32 * std::f32::consts::PI / self.config.num_angles as f32;
         let approach = rot.column(0).into_owned();
         Grasp {
-            score: scores[best],
-            width: (1.2 * widths[best] / 10.0).clamp(0.0, MAX_WIDTH),
+            score: 0.0,
+            width: (1.2 * raw_width / 10.0).clamp(0.0, MAX_WIDTH),
             height: GRASP_HEIGHT,
             depth: (d + 1) as f32 * 0.01,
             rotation: rotation_from_approach(&approach, angle),
@@ -817,9 +852,30 @@ impl GraspNet {
     }
 }
 
+/// The `k` highest-scored bins, best first (ties: the lower bin first), into
+/// `bins` (reused, so the read-out loop does not allocate).
+fn best_bins(scores: &[f32], k: usize, bins: &mut Vec<usize>) {
+    bins.clear();
+    bins.extend(0..scores.len());
+    bins.sort_by(|&a, &b| scores[b].total_cmp(&scores[a]).then(a.cmp(&b)));
+    bins.truncate(k);
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn best_bins_are_the_highest_scores_in_order_with_ties_to_the_lower_bin() {
+        let scores = [0.1, 0.7, 0.3, 0.7, f32::NEG_INFINITY, 0.5];
+        let mut bins = Vec::new();
+        best_bins(&scores, 4, &mut bins);
+        assert_eq!(bins, [1, 3, 5, 2]);
+        best_bins(&scores, 1, &mut bins);
+        assert_eq!(bins, [1]);
+        best_bins(&scores, 6, &mut bins);
+        assert_eq!(bins, [1, 3, 5, 2, 0, 4]);
+    }
 
     #[test]
     fn grasp_point_rule_fills_and_repeats() {

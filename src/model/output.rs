@@ -3,12 +3,52 @@
 use crate::geometry::Point3;
 use crate::grasp::Grasp;
 
-/// The model's answer for one cloud: one decoded grasp per grasp point
+/// How the grasp head's (angle, depth) scores of each grasp point become
+/// grasps. The paper (spec §2.7) keeps each point's arg-max bin with its
+/// score ([`Readout::PAPER`]). The default keeps each point's best bins as
+/// separate grasps, so that the collision check can fall back to a point's
+/// next-best bin instead of losing the point and NMS can keep bins far enough
+/// apart, and it weights each score by the point's predicted graspness
+/// (together +5.6 AP with the check on the validation scenes; README,
+/// "Reading out more than one grasp per point").
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Readout {
+    /// Best bins kept per grasp point, by score (1: the arg-max only).
+    pub candidates_per_point: usize,
+    /// A grasp's score is its bin's score times its point's predicted
+    /// graspness (clamped at 0); otherwise the bin's score alone.
+    pub graspness_weighted: bool,
+}
+
+impl Readout {
+    /// The paper's read-out: the arg-max bin, its score.
+    pub const PAPER: Self = Self {
+        candidates_per_point: 1,
+        graspness_weighted: false,
+    };
+}
+
+impl Default for Readout {
+    /// 16 bins per point: the fewest within 0.1 AP of keeping all 48 on the
+    /// validation scenes (README, "Reading out more than one grasp per point").
+    fn default() -> Self {
+        Self {
+            candidates_per_point: 16,
+            graspness_weighted: true,
+        }
+    }
+}
+
+/// The model's answer for one cloud: the grasps read out of each grasp point
 /// (unsorted, before NMS), the inferred local occupancy, and stage timings.
 #[derive(Clone, Debug, Default)]
 pub struct Inference {
-    /// One grasp per sampled grasp point, in the input cloud's frame.
+    /// The grasps of the sampled grasp points, in the input cloud's frame:
+    /// point-major, each point's [`Readout::candidates_per_point`] best bins
+    /// best first.
     pub grasps: Vec<Grasp>,
+    /// Grasp points the grasps came from.
+    pub grasp_points: usize,
     /// Query voxels and their occupancy probability (absent for `no_occupancy`).
     pub occupancy: Option<Occupancy>,
     /// Wall time per model stage in milliseconds, in execution order.
@@ -53,7 +93,7 @@ impl Inference {
     /// (`None` without occupancy or grasps).
     pub fn queries_per_grasp_point(&self) -> Option<f64> {
         let occupancy = self.occupancy.as_ref()?;
-        (!self.grasps.is_empty()).then(|| occupancy.centres.len() as f64 / self.grasps.len() as f64)
+        (self.grasp_points > 0).then(|| occupancy.centres.len() as f64 / self.grasp_points as f64)
     }
 }
 
@@ -101,14 +141,15 @@ mod tests {
     }
 
     #[test]
-    fn queries_per_grasp_point_counts_voxels_per_grasp() {
+    fn queries_per_grasp_point_counts_voxels_per_grasp_point_not_per_grasp() {
         let occupancy = Occupancy {
             voxel_size: 0.01,
             centres: vec![Point3::origin(); 6],
             probability: vec![0.5; 6],
         };
         let full = Inference {
-            grasps: vec![Grasp::default(); 4],
+            grasps: vec![Grasp::default(); 12],
+            grasp_points: 4,
             occupancy: Some(occupancy.clone()),
             ..Inference::default()
         };
@@ -120,6 +161,7 @@ mod tests {
         assert_eq!(ablation.queries_per_grasp_point(), None);
         let empty = Inference {
             grasps: Vec::new(),
+            grasp_points: 0,
             occupancy: Some(occupancy),
             ..Inference::default()
         };

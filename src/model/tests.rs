@@ -4,7 +4,7 @@
 use candle_core::{DType, Device, Tensor};
 
 use super::synthetic::table_scene;
-use super::{Config, GraspNet, Inference, Mode, Variant};
+use super::{Config, GraspNet, Inference, Mode, Readout, Variant};
 use crate::geometry::{Matrix3, Point3};
 use crate::grasp::views::{fibonacci_view, rotation_from_approach};
 
@@ -61,7 +61,9 @@ fn batch_of_four_equals_four_single_runs() -> anyhow::Result<()> {
         for (i, c) in refs.iter().enumerate() {
             let single = net.infer(&[c], 7)?;
             assert_same(&batched[i], &single[0], 1e-4);
-            assert_eq!(single[0].grasps.len(), net.config().num_grasp_points);
+            let m = net.config().num_grasp_points;
+            assert_eq!(single[0].grasp_points, m);
+            assert_eq!(single[0].grasps.len(), m * net.grasps_per_point());
             assert_eq!(single[0].occupancy.is_some(), variant == Variant::Full);
         }
     }
@@ -94,7 +96,62 @@ fn empty_or_bad_clouds_are_errors_not_panics() -> anyhow::Result<()> {
     assert!(net.infer(&[&[Point3::new(f32::NAN, 0.0, 0.0)]], 0).is_err());
     // A single point: fewer points than grasp points, nothing graspable.
     let out = net.infer(&[&[Point3::new(0.0, 0.0, 0.5)]], 0)?;
-    assert_eq!(out[0].grasps.len(), net.config().num_grasp_points);
+    assert_eq!(out[0].grasp_points, net.config().num_grasp_points);
+    assert!(
+        net.clone()
+            .with_readout(Readout {
+                candidates_per_point: 0,
+                ..Readout::PAPER
+            })
+            .is_err()
+    );
+    Ok(())
+}
+
+#[test]
+fn every_readout_starts_each_point_with_its_arg_max_bin() -> anyhow::Result<()> {
+    let net = GraspNet::new(Config::tiny(), 4)?;
+    let c = &clouds(1)[0];
+    let paper = net
+        .clone()
+        .with_readout(Readout::PAPER)?
+        .infer(&[c], 2)?
+        .remove(0);
+    let m = net.config().num_grasp_points;
+    assert_eq!(paper.grasps.len(), m);
+    let k = 3;
+    let unweighted = Readout {
+        candidates_per_point: k,
+        graspness_weighted: false,
+    };
+    let many = net
+        .clone()
+        .with_readout(unweighted)?
+        .infer(&[c], 2)?
+        .remove(0);
+    let weighted = Readout {
+        graspness_weighted: true,
+        ..unweighted
+    };
+    let scaled = net.with_readout(weighted)?.infer(&[c], 2)?.remove(0);
+    assert_eq!(many.grasps.len(), m * k);
+    let mut differ = 0;
+    for (j, point) in many.grasps.chunks(k).enumerate() {
+        assert_eq!(point[0], paper.grasps[j], "point {j}");
+        assert!(
+            point.windows(2).all(|w| w[0].score >= w[1].score),
+            "point {j}"
+        );
+        assert!(point.iter().all(|g| g.translation == point[0].translation));
+        // Weighting scales a point's scores by one factor: the order stays.
+        let own = &scaled.grasps[j * k..(j + 1) * k];
+        assert!(
+            own.windows(2).all(|w| w[0].score >= w[1].score),
+            "point {j}"
+        );
+        differ += usize::from(own[0].score != point[0].score);
+    }
+    assert!(differ > 0, "graspness weighting changed no score");
     Ok(())
 }
 

@@ -22,6 +22,22 @@ async fn plan(body: Value) -> PlanResponse {
     serde_json::from_str(&text).unwrap()
 }
 
+/// Every candidate is returned or counted once, by the stage that removed it.
+fn assert_accounted(answer: &PlanResponse) {
+    let removed: usize = answer
+        .removed
+        .iter()
+        .filter(|(stage, _)| stage.as_str() != "candidates")
+        .map(|(_, n)| *n as usize)
+        .sum();
+    assert_eq!(
+        answer.removed["candidates"] as usize,
+        answer.grasps.len() + removed,
+        "{:?}",
+        answer.removed
+    );
+}
+
 fn base(extra: Value) -> Value {
     // The model's own widths (no margin), so that filters compare with them.
     let mut body = json!({"cloud": {"points": json_points(&scene(0))}, "seed": 3, "collision_check": false, "max_grasps": 1024, "width_margin": 0.0});
@@ -35,26 +51,40 @@ fn base(extra: Value) -> Value {
 async fn max_grasps_min_score_and_max_opening_filter_and_count() {
     let all = plan(base(json!({}))).await;
     assert!(all.grasps.len() > 5, "{}", all.grasps.len());
+    assert_accounted(&all);
     let few = plan(base(json!({"max_grasps": 3}))).await;
     assert_eq!(few.grasps, all.grasps[..3].to_vec());
-    assert_eq!(few.removed["top_k"] as usize, all.grasps.len() - 3);
-    let median = all.grasps[all.grasps.len() / 2].score;
+    assert_accounted(&few);
+    assert!(few.removed["top_k"] > all.removed["top_k"]);
+    // A grasp below the bar only ever suppresses grasps below it too: the
+    // answer is the head of the unfiltered one.
+    // (Seeded weights give many points no graspness, so many scores are 0.)
+    let positive: Vec<f32> = all
+        .grasps
+        .iter()
+        .map(|g| g.score)
+        .filter(|&s| s > 0.0)
+        .collect();
+    assert!(positive.len() > 5, "{}", positive.len());
+    let median = positive[positive.len() / 2];
     let good = plan(base(json!({"min_score": median}))).await;
-    assert!(good.grasps.iter().all(|g| g.score >= median));
-    assert_eq!(
-        good.removed["min_score"] as usize,
-        all.grasps.len() - good.grasps.len()
-    );
+    let above: Vec<_> = all
+        .grasps
+        .iter()
+        .filter(|g| g.score >= median)
+        .cloned()
+        .collect();
+    assert_eq!(good.grasps, above);
+    assert_accounted(&good);
+    assert!(good.removed["min_score"] > 0);
     let mut widths: Vec<f32> = all.grasps.iter().map(|g| g.width).collect();
     widths.sort_by(f32::total_cmp);
     // Untrained weights predict many zero widths; the option must be positive.
     let opening = widths[widths.len() / 2].max(0.001);
     let narrow = plan(base(json!({"max_opening": opening}))).await;
     assert!(!narrow.grasps.is_empty() && narrow.grasps.iter().all(|g| g.width <= opening));
-    assert_eq!(
-        narrow.removed["max_opening"] as usize,
-        widths.iter().filter(|&&w| w > opening).count()
-    );
+    assert_accounted(&narrow);
+    assert!(narrow.removed["max_opening"] > 0);
 }
 
 #[tokio::test(flavor = "multi_thread")]
@@ -78,21 +108,20 @@ async fn the_width_margin_opens_each_grasp_up_to_the_maximum_opening() {
         );
     }
     // With a maximum opening, grasps the gripper cannot make are dropped on
-    // the model's width and the rest open at most to it.
+    // the model's width (the same grasps as without the margin) and the rest
+    // open at most to it.
     let mut widths: Vec<f32> = raw.grasps.iter().map(|g| g.width).collect();
     widths.sort_by(f32::total_cmp);
     let opening = widths[widths.len() / 2].max(0.001);
+    let narrow = plan(base(json!({ "max_opening": opening }))).await;
     let capped = plan(base(
         json!({ "width_margin": margin, "max_opening": opening }),
     ))
     .await;
-    assert_eq!(
-        capped.removed["max_opening"] as usize,
-        widths.iter().filter(|&&w| w > opening).count()
-    );
-    let kept: Vec<_> = raw.grasps.iter().filter(|g| g.width <= opening).collect();
-    assert_eq!(capped.grasps.len(), kept.len());
-    for (r, c) in kept.iter().zip(&capped.grasps) {
+    assert_eq!(capped.removed, narrow.removed);
+    assert_eq!(capped.grasps.len(), narrow.grasps.len());
+    for (r, c) in narrow.grasps.iter().zip(&capped.grasps) {
+        assert_eq!((r.score, &r.translation), (c.score, &c.translation));
         assert!((c.width - (r.width + margin).min(opening)).abs() < 1e-6);
     }
     // Without the field the server's default applies.
@@ -124,10 +153,8 @@ async fn the_approach_cone_keeps_grasps_near_its_direction() {
         let cos = a[0] * direction[0] + a[1] * direction[1] + a[2] * direction[2];
         assert!(cos.clamp(-1.0, 1.0).acos() <= 0.3 + 1e-4, "{a:?}");
     }
-    assert_eq!(
-        cone.removed["approach_cone"] as usize,
-        all.grasps.len() - cone.grasps.len()
-    );
+    assert_accounted(&cone);
+    assert!(cone.removed["approach_cone"] > 0);
 }
 
 #[tokio::test(flavor = "multi_thread")]
@@ -239,12 +266,9 @@ async fn a_target_label_keeps_only_grasps_closing_on_the_target() {
     let body = json!({"cloud": {"points": points, "labels": labels}, "seed": 3, "collision_check": false,
                       "max_grasps": 1024, "target_label": 2});
     let answer = plan(body).await;
+    assert!(!answer.grasps.is_empty());
     assert!(answer.grasps.iter().all(|g| closes_on(g, &target)));
-    let all = plan(base(json!({}))).await;
-    assert_eq!(
-        answer.removed["target"] as usize,
-        all.grasps.len() - answer.grasps.len()
-    );
+    assert_accounted(&answer);
     assert!(
         answer.removed["target"] > 0,
         "grasps elsewhere were removed"
@@ -301,8 +325,7 @@ async fn the_collision_check_is_on_by_default_and_counts_what_it_removes() {
     );
     let unchecked = plan(base(json!({}))).await;
     assert_eq!(unchecked.collision_check, "not_requested");
-    assert_eq!(
-        answer.removed["collision"] as usize,
-        unchecked.grasps.len() - answer.grasps.len()
-    );
+    assert_eq!(unchecked.removed["collision"], 0);
+    assert_accounted(&answer);
+    assert!(answer.removed["collision"] > 0, "{:?}", answer.removed);
 }
