@@ -140,6 +140,8 @@ pub struct Stage1 {
     /// Grasp points per cloud: indices into the cloud and positions.
     pub grasp_indices: Vec<Vec<u32>>,
     pub grasp_points: Vec<Vec<Point3>>,
+    /// Predicted graspness of each grasp point, clouds concatenated `(B·M)`.
+    pub grasp_graspness: Vec<f32>,
     /// Grasp-point embeddings after the view head's residual, `(B·M, C_P)`.
     pub grasp_features: Tensor,
     /// View scores `(B·M, V)`.
@@ -425,6 +427,7 @@ impl GraspNet {
         let mut grasp_indices = Vec::with_capacity(clouds.len());
         let mut grasp_points = Vec::with_capacity(clouds.len());
         let mut grasp_rows = Vec::with_capacity(clouds.len() * cfg.num_grasp_points);
+        let mut grasp_graspness = Vec::with_capacity(clouds.len() * cfg.num_grasp_points);
         for (b, cloud) in clouds.iter().enumerate() {
             let off = geometry.point_offsets[b];
             let rows = &geometry.point_voxel[off..off + cloud.len()];
@@ -439,6 +442,7 @@ impl GraspNet {
             let idx = select_grasp_points(cloud, &mask, &graspness, cfg.num_grasp_points, seed);
             grasp_points.push(idx.iter().map(|&i| cloud[i as usize]).collect());
             grasp_rows.extend(idx.iter().map(|&i| rows[i as usize]));
+            grasp_graspness.extend(idx.iter().map(|&i| graspness[i as usize]));
             grasp_indices.push(idx);
         }
         timer.lap("graspable");
@@ -457,6 +461,7 @@ impl GraspNet {
             graspness,
             grasp_indices,
             grasp_points,
+            grasp_graspness,
             grasp_features,
             view_scores,
         })
@@ -774,18 +779,16 @@ impl GraspNet {
             ),
             None => None,
         };
-        let graspness: Vec<f32> = s1.graspness.to_dtype(DType::F32)?.to_vec1()?;
         let k = self.readout.candidates_per_point;
         let mut bins: Vec<usize> = Vec::with_capacity(scores.first().map_or(0, Vec::len));
         let mut out = Vec::with_capacity(clouds.len());
         let (mut seed_row, mut query_row) = (0, 0);
         for (b, gp) in s1.grasp_points.iter().enumerate() {
-            let point_offset = s1.geometry.point_offsets[b];
             let mut grasps = Vec::with_capacity(gp.len() * k);
-            for (j, (point, &index)) in gp.iter().zip(&s1.grasp_indices[b]).enumerate() {
+            for (j, point) in gp.iter().enumerate() {
                 let r = seed_row + j;
                 let weight = if self.readout.graspness_weighted {
-                    graspness[point_offset + index as usize].max(0.0)
+                    s1.grasp_graspness[r].max(0.0)
                 } else {
                     1.0
                 };

@@ -27,8 +27,8 @@ use crate::synth::scene::{Scene, SceneSpec};
 
 /// GraspNet AP (in %, as the evaluator reports it) of the model in `weights`
 /// on `views` fixed seeded views of one scene of seen-split objects (library
-/// seed 7, scene seed 11). Fails when the file does not load or a view does
-/// not decode to one finite, in-range grasp per grasp point.
+/// seed 7, scene seed 11), with the default [`crate::model::Readout`].
+/// Fails when the file does not load or the model fails on a view.
 pub fn fixed_scene_ap(weights: &Path, views: usize) -> anyhow::Result<f64> {
     let net = GraspNet::load(weights).with_context(|| format!("loading {}", weights.display()))?;
     let models = library(Split::Seen, 8, 7);
