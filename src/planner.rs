@@ -358,12 +358,12 @@ impl Planner {
         } else {
             CollisionStatus::NotRequested
         };
-        let grasps: Vec<Grasp> = selection.kept.iter().map(|&i| grasps[i]).collect();
-        let grasps = grasps
-            .into_iter()
-            .map(|grasp| PlannedGrasp {
-                grasp,
-                base: options.base_from_camera.map(|b| base_pose(&grasp, &b)),
+        let grasps = selection
+            .kept
+            .iter()
+            .map(|&i| PlannedGrasp {
+                grasp: grasps[i],
+                base: options.base_from_camera.map(|b| base_pose(&grasps[i], &b)),
             })
             .collect();
         let occupancy = match (options.return_occupancy, inference.occupancy) {

@@ -741,8 +741,8 @@ impl GraspNet {
 
     /// Inference on preprocessed clouds (cropped and sampled): the grasps of
     /// each grasp point by the [`Readout`] (unsorted), the occupancy of every
-    /// query voxel (full), and per-stage times. Deterministic in (clouds, seed); each cloud's result is
-    /// the same alone or in a batch.
+    /// query voxel (full), and per-stage times. Deterministic in (clouds,
+    /// seed); each cloud's result is the same alone or in a batch.
     pub fn infer(&self, clouds: &[&[Point3]], seed: u64) -> anyhow::Result<Vec<Inference>> {
         let mut timer = StageTimer::new();
         let s1 = self.stage1_timed(clouds, seed, Mode::Infer, &mut timer)?;
@@ -779,7 +779,7 @@ impl GraspNet {
             ),
             None => None,
         };
-        let k = self.readout.candidates_per_point;
+        let k = self.grasps_per_point();
         let mut bins: Vec<usize> = Vec::with_capacity(scores.first().map_or(0, Vec::len));
         let mut out = Vec::with_capacity(clouds.len());
         let (mut seed_row, mut query_row) = (0, 0);

@@ -9,8 +9,9 @@ use crate::grasp::Grasp;
 /// separate grasps, so that the collision check can fall back to a point's
 /// next-best bin instead of losing the point and NMS can keep bins far enough
 /// apart, and it weights each score by the point's predicted graspness
-/// (together +5.6 AP with the check on the validation scenes; README,
-/// "Reading out more than one grasp per point").
+/// (together +5.6 AP for the full model and +6.2 for the ablation, served,
+/// on the validation scenes; README, "Reading out more than one grasp per
+/// point").
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct Readout {
     /// Best bins kept per grasp point, by score (1: the arg-max only).
@@ -29,8 +30,9 @@ impl Readout {
 }
 
 impl Default for Readout {
-    /// 16 bins per point: the fewest within 0.1 AP of keeping all 48 on the
-    /// validation scenes (README, "Reading out more than one grasp per point").
+    /// 16 bins per point: the fewest within 0.1 AP of keeping all 48, for
+    /// both shipped models, on the validation scenes (README, "Reading out
+    /// more than one grasp per point").
     fn default() -> Self {
         Self {
             candidates_per_point: 16,
