@@ -59,9 +59,10 @@ pub struct Args {
     #[arg(long)]
     pub rank_by_quality: bool,
     /// Grasps read out per grasp point of `--planner model`, its best (angle,
-    /// depth) bins (1: the paper's arg-max; default: the service's read-out).
-    #[arg(long, default_value_t = Readout::default().candidates_per_point)]
-    pub candidates_per_point: usize,
+    /// depth) bins (1: the paper's arg-max; default: the service's read-out,
+    /// `Readout::default()`).
+    #[arg(long)]
+    pub candidates_per_point: Option<usize>,
     /// Score `--planner model` grasps by the grasp head alone, as the paper
     /// does, not weighted by the point's graspness (the service's default).
     #[arg(long)]
@@ -104,8 +105,15 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         "--width-margin must lie in {:?} m",
         crate::planner::WIDTH_MARGIN_RANGE
     );
+    anyhow::ensure!(
+        (args.candidates_per_point.is_none() && !args.unweighted_scores)
+            || args.planner == PlannerArg::Model,
+        "--candidates-per-point and --unweighted-scores apply to --planner model only"
+    );
     let readout = Readout {
-        candidates_per_point: args.candidates_per_point,
+        candidates_per_point: args
+            .candidates_per_point
+            .unwrap_or(Readout::default().candidates_per_point),
         graspness_weighted: !args.unweighted_scores,
     };
     let net = match (args.planner, &args.weights) {

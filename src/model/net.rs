@@ -300,11 +300,6 @@ impl GraspNet {
         })
     }
 
-    /// How [`Self::infer`] turns the grasp head's scores into grasps.
-    pub fn readout(&self) -> Readout {
-        self.readout
-    }
-
     /// Sets the read-out of [`Self::infer`] (the weights are untouched).
     /// More candidates per point than the head has bins read out every bin.
     pub fn with_readout(mut self, readout: Readout) -> anyhow::Result<Self> {
