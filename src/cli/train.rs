@@ -109,6 +109,10 @@ pub struct Options {
     /// stay the paper's: 10 affordance, 100 view, 10 grasp).
     #[arg(long, default_value_t = 1.0)]
     pub occupancy_weight: f64,
+    /// Weight of the listwise ranking term on score × graspness (not the
+    /// paper's; 0 = off). Its values are logged in the `rank` column.
+    #[arg(long, default_value_t = 0.0)]
+    pub rank_weight: f64,
     /// Samples per optimizer step, their gradients averaged (gradient
     /// accumulation: batch k at the memory of batch 1). `--steps` counts
     /// optimizer steps; the lr decay counts epochs of samples.

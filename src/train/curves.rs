@@ -4,19 +4,11 @@
 use std::path::{Path, PathBuf};
 
 use super::log::read_series;
+use super::loss::LossValues;
 use super::plot::{self, Series};
 
 /// Training terms drawn (the rest of the CSV columns are bookkeeping).
-const PLOTTED: [&str; 8] = [
-    "total",
-    "occupancy",
-    "objectness",
-    "graspness",
-    "view",
-    "view_refined",
-    "score",
-    "width",
-];
+const PLOTTED: [&str; 9] = LossValues::COLUMNS;
 
 /// Reads `dir/losses.csv` (and `dir/validation.csv` when present), draws the
 /// smoothed loss terms and the validation figures, and writes `out`
@@ -89,12 +81,14 @@ mod tests {
     #[test]
     fn plots_a_run_directory() {
         let dir = std::env::temp_dir().join(format!("occugrasp-curves-{}", std::process::id()));
-        let mut log = CsvLog::open(&dir.join("losses.csv"), &loss_header(), None).unwrap();
+        let mut log = CsvLog::open(&dir.join("losses.csv"), &loss_header(true), None).unwrap();
         for step in 1..=30u64 {
             let total = 10.0 / step as f64;
             log.row(
                 step,
-                &[0.0, 1e-3, 1.2, total, 0.5, 0.7, 0.2, 0.01, 0.0, 0.1, 0.05],
+                &[
+                    0.0, 1e-3, 1.2, total, 0.5, 0.7, 0.2, 0.01, 0.0, 0.1, 0.05, 0.3,
+                ],
             )
             .unwrap();
         }

@@ -10,6 +10,11 @@
 //! - L_s: grasp score smooth-L1 over all 12×4 bins; L_w: width smooth-L1 on
 //!   10·width only where the score target is positive.
 //!
+//! Beside the paper's terms, an optional listwise ranking term L_r
+//! ([`listwise_rank`], weight `LossWeights::rank`, 0 = the paper's loss):
+//! the AP ranks a view's grasps by score × graspness, which the regressions
+//! only learn indirectly.
+//!
 //! Every function here is composed from candle ops whose backward is correct
 //! on CPU (candle-notes §3): no fused softmax / log-softmax, no scatter. The
 //! finite-difference tests below check each one in f64.
@@ -66,6 +71,14 @@ pub struct LossWeights {
     pub affordance: f64,
     pub view: f64,
     pub grasp: f64,
+    /// Weight of the ranking term L_r (not the paper's; 0 = off, and then
+    /// left out of a run's identity, so earlier runs keep theirs).
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub rank: f64,
+}
+
+fn is_zero(x: &f64) -> bool {
+    *x == 0.0
 }
 
 impl Default for LossWeights {
@@ -75,6 +88,7 @@ impl Default for LossWeights {
             affordance: 10.0,
             view: 100.0,
             grasp: 10.0,
+            rank: 0.0,
         }
     }
 }
@@ -90,6 +104,8 @@ pub struct LossParts {
     pub view_refined: Option<Tensor>,
     pub score: Tensor,
     pub width: Tensor,
+    /// L_r; `None` when the view has no positive score target.
+    pub rank: Option<Tensor>,
 }
 
 /// The logged values of one step.
@@ -103,11 +119,13 @@ pub struct LossValues {
     pub view_refined: f32,
     pub score: f32,
     pub width: f32,
+    pub rank: f32,
 }
 
 impl LossValues {
-    /// Column names in CSV order (after `step`).
-    pub const COLUMNS: [&'static str; 8] = [
+    /// Column names in CSV order (after `step`). A run without the ranking
+    /// term logs all but the last (see `trainer::loss_header`).
+    pub const COLUMNS: [&'static str; 9] = [
         "total",
         "occupancy",
         "objectness",
@@ -116,10 +134,11 @@ impl LossValues {
         "view_refined",
         "score",
         "width",
+        "rank",
     ];
 
     /// The values in [`Self::COLUMNS`] order.
-    pub fn to_array(&self) -> [f32; 8] {
+    pub fn to_array(&self) -> [f32; 9] {
         [
             self.total,
             self.occupancy,
@@ -129,13 +148,30 @@ impl LossValues {
             self.view_refined,
             self.score,
             self.width,
+            self.rank,
         ]
+    }
+
+    /// The values from [`Self::to_array`] order.
+    pub fn from_array(m: [f32; 9]) -> Self {
+        Self {
+            total: m[0],
+            occupancy: m[1],
+            objectness: m[2],
+            graspness: m[3],
+            view: m[4],
+            view_refined: m[5],
+            score: m[6],
+            width: m[7],
+            rank: m[8],
+        }
     }
 }
 
 impl LossParts {
-    /// The weighted total L = L_o + λ1·L_a + λ2·L_v + λ3·(L_w + L_s), with L_v
-    /// the mean of the views before and after refinement when both exist.
+    /// The weighted total L = L_o + λ1·L_a + λ2·L_v + λ3·(L_w + L_s) + λ_r·L_r,
+    /// with L_v the mean of the views before and after refinement when both
+    /// exist.
     pub fn total(&self, w: &LossWeights) -> Result<Tensor> {
         let affordance = (&self.objectness + &self.graspness)?;
         let view = match &self.view_refined {
@@ -147,6 +183,11 @@ impl LossParts {
         total = (total + (grasp * w.grasp)?)?;
         if let Some(occupancy) = &self.occupancy {
             total = (total + (occupancy * w.occupancy)?)?;
+        }
+        if let Some(rank) = &self.rank
+            && w.rank > 0.0
+        {
+            total = (total + (rank * w.rank)?)?;
         }
         Ok(total)
     }
@@ -164,8 +205,48 @@ impl LossParts {
             view_refined: optional(&self.view_refined)?,
             score: scalar(&self.score)?,
             width: scalar(&self.width)?,
+            rank: optional(&self.rank)?,
         })
     }
+}
+
+/// Temperature of the ranking target on score targets in [0, 1]: a view's
+/// best grasp weighs e^(1/0.25) ≈ 55 times its worst positive one.
+pub const RANK_TARGET_TEMPERATURE: f32 = 0.25;
+
+/// Temperature of the prediction on ranking values (score × graspness, both
+/// regressed towards [0, 1]): a lead of 0.05 is a factor e.
+pub const RANK_VALUE_TEMPERATURE: f64 = 0.05;
+
+/// Listwise ranking loss of one view's grasps, KL(p ‖ q) ≥ 0 (ListNet): the
+/// target p_i ∝ exp(t_i / τ_t) over the entries with a positive score target
+/// t_i (0 elsewhere), the prediction q = softmax(r / τ_r) over all entries of
+/// the ranking values r the read-out sorts by. It rewards putting the view's
+/// good grasps on top, as the AP counts them, where the score regression
+/// weighs every bin alike. `None` when no target is positive (nothing to
+/// rank).
+pub fn listwise_rank(values: &Tensor, targets: &[f32]) -> Result<Option<Tensor>> {
+    let best = targets.iter().copied().fold(0f32, f32::max);
+    if best <= 0.0 {
+        return Ok(None);
+    }
+    let weights: Vec<f64> = targets
+        .iter()
+        .map(|&t| {
+            if t > 0.0 {
+                (((t - best) / RANK_TARGET_TEMPERATURE) as f64).exp()
+            } else {
+                0.0
+            }
+        })
+        .collect();
+    let sum: f64 = weights.iter().sum();
+    let p: Vec<f64> = weights.iter().map(|w| w / sum).collect();
+    let entropy: f64 = p.iter().filter(|&&x| x > 0.0).map(|x| x * x.ln()).sum();
+    let p = Tensor::from_vec(p, values.dims(), values.device())?.to_dtype(values.dtype())?;
+    let log_q = log_softmax_last(&(values / RANK_VALUE_TEMPERATURE)?)?;
+    let cross = (&p * log_q)?.sum_all()?;
+    (cross.neg()? + entropy).map(Some)
 }
 
 /// Score and width targets of a batch of seeds at their chosen views
@@ -330,6 +411,53 @@ mod tests {
     }
 
     #[test]
+    fn listwise_rank_is_zero_when_the_values_match_the_target_and_grows_when_misordered() {
+        let targets = [0.9f32, 0.5, 0.0, 0.2];
+        let loss = |values: &[f64]| {
+            listwise_rank(&tensor(values), &targets)
+                .unwrap()
+                .unwrap()
+                .to_scalar::<f64>()
+                .unwrap()
+        };
+        // r/τ_r = t/τ_t + c on the positive entries, far below elsewhere: KL = 0.
+        let ratio = RANK_VALUE_TEMPERATURE / RANK_TARGET_TEMPERATURE as f64;
+        let matching: Vec<f64> = targets
+            .iter()
+            .map(|&t| {
+                if t > 0.0 {
+                    ratio * t as f64 + 0.1
+                } else {
+                    -10.0
+                }
+            })
+            .collect();
+        assert!(loss(&matching).abs() < 1e-9, "{}", loss(&matching));
+        let ordered = loss(&[0.9, 0.5, 0.0, 0.2]);
+        let reversed = loss(&[0.2, 0.5, 0.9, 0.0]);
+        assert!(
+            ordered > 0.0 && ordered < reversed,
+            "{ordered} vs {reversed}"
+        );
+        // Only differences count: shifting every value changes nothing.
+        assert!((loss(&[1.9, 1.5, 1.0, 1.2]) - ordered).abs() < 1e-9);
+        assert!(
+            listwise_rank(&tensor(&[0.3, 0.1]), &[0.0, 0.0])
+                .unwrap()
+                .is_none(),
+            "no positive target, nothing to rank"
+        );
+    }
+
+    #[test]
+    fn listwise_rank_gradient_matches_finite_differences() {
+        let targets = [0.9f32, 0.0, 0.4, 0.05, 0.0];
+        check_gradient(&[0.2, 0.7, 0.05, 0.3, -0.4], |x| {
+            Ok(listwise_rank(x, &targets)?.unwrap())
+        });
+    }
+
+    #[test]
     fn masked_mean_ignores_masked_entries_and_handles_empty_masks() {
         let v = tensor(&[1.0, 2.0, 3.0, 4.0]);
         let m = tensor(&[1.0, 0.0, 1.0, 0.0]);
@@ -355,6 +483,7 @@ mod tests {
             view_refined: Some(s(0.03)),
             score: s(0.04),
             width: s(0.06),
+            rank: Some(s(2.0)),
         };
         let total = parts
             .total(&LossWeights::default())
@@ -363,6 +492,12 @@ mod tests {
             .unwrap();
         let expected = 0.5 + 10.0 * 0.3 + 100.0 * 0.02 + 10.0 * 0.1;
         assert!((total - expected).abs() < 1e-12, "{total} vs {expected}");
+        let ranked = LossWeights {
+            rank: 0.05,
+            ..LossWeights::default()
+        };
+        let total = parts.total(&ranked).unwrap().to_scalar::<f64>().unwrap();
+        assert!((total - (expected + 0.05 * 2.0)).abs() < 1e-12, "{total}");
         let ablation = LossParts {
             occupancy: None,
             view_refined: None,
@@ -374,6 +509,23 @@ mod tests {
             .to_scalar::<f64>()
             .unwrap();
         assert!((total - (10.0 * 0.3 + 100.0 * 0.01 + 10.0 * 0.1)).abs() < 1e-12);
+    }
+
+    #[test]
+    fn an_unweighted_ranking_term_leaves_the_written_weights_as_before() {
+        // A run's identity holds its weights: the earlier runs' must still match.
+        let paper = serde_json::to_value(LossWeights::default()).unwrap();
+        assert_eq!(
+            paper,
+            serde_json::json!({"occupancy": 1.0, "affordance": 10.0, "view": 100.0, "grasp": 10.0})
+        );
+        let back: LossWeights = serde_json::from_value(paper).unwrap();
+        assert_eq!(back, LossWeights::default());
+        let ranked = LossWeights {
+            rank: 0.05,
+            ..LossWeights::default()
+        };
+        assert_eq!(serde_json::to_value(ranked).unwrap()["rank"], 0.05);
     }
 
     #[test]

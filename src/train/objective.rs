@@ -16,7 +16,8 @@
 //!    Stage 2 crops the refined pass at the same label rotations, so the
 //!    grasp head is always trained where its labels are. L_o and the refined
 //!    half of L_v.
-//! 5. Score / width targets (normalised-log μ, 10·width); L_s and L_w.
+//! 5. Score / width targets (normalised-log μ, 10·width); L_s and L_w, and
+//!    the ranking term L_r on score × graspness (counted when weighted).
 
 use std::collections::BTreeMap;
 
@@ -27,7 +28,7 @@ use rand_chacha::ChaCha8Rng;
 
 use super::data::TrainSample;
 use super::loss::{
-    LossParts, bce_with_logits, cross_entropy, grasp_targets, masked_mean, smooth_l1,
+    LossParts, bce_with_logits, cross_entropy, grasp_targets, listwise_rank, masked_mean, smooth_l1,
 };
 use super::trainer::Objective;
 use crate::geometry::{Matrix3, Point3, Vector3};
@@ -229,10 +230,22 @@ impl Objective for GraspObjective {
         };
         let gt = grasp_targets(&st.mu, &st.width, MAX_WIDTH);
         let shape = (m, cfg.num_angles, cfg.num_depths);
-        let score_target = Tensor::from_vec(gt.score, shape, &cpu)?;
+        let score_target = Tensor::from_slice(&gt.score, shape, &cpu)?;
         let width_target = Tensor::from_vec(gt.width, shape, &cpu)?;
         let width_mask = Tensor::from_vec(gt.width_mask, shape, &cpu)?;
         let score = smooth_l1(&s2.grasp_scores, &score_target, 1.0)?.mean_all()?;
+        // What the read-out sorts by: score × graspness clamped at 0.
+        let indices = Tensor::from_slice(&s1.grasp_indices[0], m, &cpu)?;
+        let point_graspness = s1
+            .graspness
+            .contiguous()?
+            .index_select(&indices, 0)?
+            .relu()?;
+        let ranked = s2
+            .grasp_scores
+            .broadcast_mul(&point_graspness.reshape((m, 1, 1))?)?
+            .flatten_all()?;
+        let rank = listwise_rank(&ranked, &gt.score)?;
         let width = masked_mean(
             &smooth_l1(&s2.grasp_widths, &width_target, 1.0)?,
             &width_mask,
@@ -245,6 +258,7 @@ impl Objective for GraspObjective {
             view_refined,
             score,
             width,
+            rank,
         })
     }
 }
@@ -345,6 +359,33 @@ mod tests {
         let parts = objective.loss(sample, rng).unwrap();
         let total = parts.total(&LossWeights::default()).unwrap();
         (total.to_scalar::<f32>().unwrap(), parts)
+    }
+
+    #[test]
+    fn the_ranking_term_is_positive_and_counts_only_when_weighted() {
+        for variant in [Variant::Full, Variant::NoOccupancy] {
+            let net = GraspNet::new(Config::tiny().with_variant(variant), 3).unwrap();
+            let mut objective = GraspObjective::new(net, 500);
+            let sample = cube_sample(Augmentation::identity());
+            let mut rng = ChaCha8Rng::seed_from_u64(5);
+            let (paper, parts) = total(&mut objective, &sample, &mut rng);
+            let rank = parts
+                .rank
+                .as_ref()
+                .expect("the cube has positive score targets")
+                .to_scalar::<f32>()
+                .unwrap();
+            assert!(rank.is_finite() && rank > 0.0, "{variant}: L_r {rank}");
+            let weights = LossWeights {
+                rank: 0.5,
+                ..LossWeights::default()
+            };
+            let weighted = parts.total(&weights).unwrap().to_scalar::<f32>().unwrap();
+            assert!(
+                (weighted - paper - 0.5 * rank).abs() <= 1e-4 * weighted,
+                "{variant}: {weighted} vs {paper} + 0.5·{rank}"
+            );
+        }
     }
 
     #[test]

@@ -69,10 +69,11 @@ fn model_config(args: &Options) -> anyhow::Result<Config> {
     Ok(config)
 }
 
-/// The paper's loss weights with the occupancy weight from `args`.
+/// The paper's loss weights with the occupancy and ranking weights from `args`.
 fn loss_weights(args: &Options) -> LossWeights {
     LossWeights {
         occupancy: args.occupancy_weight,
+        rank: args.rank_weight,
         ..LossWeights::default()
     }
 }
@@ -157,11 +158,15 @@ pub fn run(args: &Options) -> anyhow::Result<()> {
         }
         return export(&args.run_dir.join(CHECKPOINT), out, args.ema);
     }
-    anyhow::ensure!(
-        args.occupancy_weight.is_finite() && args.occupancy_weight >= 0.0,
-        "--occupancy-weight must be finite and ≥ 0, got {}",
-        args.occupancy_weight
-    );
+    for (flag, weight) in [
+        ("--occupancy-weight", args.occupancy_weight),
+        ("--rank-weight", args.rank_weight),
+    ] {
+        anyhow::ensure!(
+            weight.is_finite() && weight >= 0.0,
+            "{flag} must be finite and ≥ 0, got {weight}"
+        );
+    }
     let config = model_config(args)?;
     let splits = args
         .data

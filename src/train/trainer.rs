@@ -94,10 +94,14 @@ pub struct Summary {
     pub last_validation: Option<Figures>,
 }
 
-/// The header of the loss CSV.
-pub fn loss_header() -> Vec<&'static str> {
+/// The header of the loss CSV; the `rank` column only for a run with the
+/// ranking term (so the earlier runs' logs keep their header and resume).
+pub fn loss_header(rank: bool) -> Vec<&'static str> {
     let mut header = vec!["step", "epoch", "lr", "seconds"];
     header.extend(LossValues::COLUMNS);
+    if !rank {
+        header.pop();
+    }
     header
 }
 
@@ -163,7 +167,9 @@ pub fn train<O: Objective>(
         }
     };
     let resume_step = (step > 0).then_some(step);
-    let mut loss_log = CsvLog::open(&settings.loss_log, &loss_header(), resume_step)?;
+    let with_rank = settings.loss_weights.rank > 0.0;
+    let header = loss_header(with_rank);
+    let mut loss_log = CsvLog::open(&settings.loss_log, &header, resume_step)?;
     let mut validation_log: Option<CsvLog> = None;
 
     let per_step = settings.samples_per_step;
@@ -271,6 +277,7 @@ pub fn train<O: Objective>(
         let seconds = t0.elapsed().as_secs_f64();
         let mut row = vec![epoch as f64, adam.params.lr, seconds];
         row.extend(values.to_array().iter().map(|&v| v as f64));
+        row.truncate(header.len() - 1);
         loss_log.row(step, &row)?;
         recent.push(values);
         if recent.len() > 50 {
@@ -397,24 +404,14 @@ fn add_grads(
 
 /// The mean of each term.
 pub fn mean_values(values: &[LossValues]) -> LossValues {
-    let mut sum = [0f64; 8];
+    let mut sum = [0f64; LossValues::COLUMNS.len()];
     for v in values {
         for (s, x) in sum.iter_mut().zip(v.to_array()) {
             *s += x as f64;
         }
     }
     let n = values.len().max(1) as f64;
-    let m = sum.map(|s| (s / n) as f32);
-    LossValues {
-        total: m[0],
-        occupancy: m[1],
-        objectness: m[2],
-        graspness: m[3],
-        view: m[4],
-        view_refined: m[5],
-        score: m[6],
-        width: m[7],
-    }
+    LossValues::from_array(sum.map(|s| (s / n) as f32))
 }
 
 #[cfg(test)]
@@ -460,6 +457,7 @@ mod tests {
                 view_refined: None,
                 score: zero.clone(),
                 width: zero,
+                rank: None,
             })
         }
     }
