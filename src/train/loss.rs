@@ -230,7 +230,7 @@ pub fn listwise_rank(values: &Tensor, targets: &[f32]) -> Result<Option<Tensor>>
     if best <= 0.0 {
         return Ok(None);
     }
-    let weights: Vec<f64> = targets
+    let mut p: Vec<f64> = targets
         .iter()
         .map(|&t| {
             if t > 0.0 {
@@ -240,8 +240,8 @@ pub fn listwise_rank(values: &Tensor, targets: &[f32]) -> Result<Option<Tensor>>
             }
         })
         .collect();
-    let sum: f64 = weights.iter().sum();
-    let p: Vec<f64> = weights.iter().map(|w| w / sum).collect();
+    let sum: f64 = p.iter().sum();
+    p.iter_mut().for_each(|x| *x /= sum);
     let entropy: f64 = p.iter().filter(|&&x| x > 0.0).map(|x| x * x.ln()).sum();
     let p = Tensor::from_vec(p, values.dims(), values.device())?.to_dtype(values.dtype())?;
     let log_q = log_softmax_last(&(values / RANK_VALUE_TEMPERATURE)?)?;

@@ -17,7 +17,7 @@
 //!    grasp head is always trained where its labels are. L_o and the refined
 //!    half of L_v.
 //! 5. Score / width targets (normalised-log μ, 10·width); L_s and L_w, and
-//!    the ranking term L_r on score × graspness (counted when weighted).
+//!    the ranking term L_r on score × graspness when `rank_term` is set.
 
 use std::collections::BTreeMap;
 
@@ -34,7 +34,7 @@ use super::trainer::Objective;
 use crate::geometry::{Matrix3, Point3, Vector3};
 use crate::grasp::MAX_WIDTH;
 use crate::grasp::views::template_views;
-use crate::model::{GraspNet, Mode, QueryVoxels, Variant};
+use crate::model::{GraspNet, Mode, QueryVoxels, Stage1, Variant};
 use crate::synth::targets::ViewTargets;
 
 /// The paper's query-voxel sample per scene during training.
@@ -45,6 +45,8 @@ pub struct GraspObjective {
     pub net: GraspNet,
     /// Query voxels sampled per view (full variant).
     pub max_queries: usize,
+    /// Compute the ranking term L_r (only a run that weights it needs it).
+    pub rank_term: bool,
     views: Vec<Vector3>,
 }
 
@@ -54,8 +56,29 @@ impl GraspObjective {
         Self {
             net,
             max_queries,
+            rank_term: false,
             views,
         }
+    }
+
+    /// L_r on what the read-out sorts by: score × graspness clamped at 0.
+    fn rank_term(
+        &self,
+        s1: &Stage1,
+        grasp_scores: &Tensor,
+        targets: &[f32],
+    ) -> anyhow::Result<Option<Tensor>> {
+        let m = s1.grasp_indices[0].len();
+        let indices = Tensor::from_slice(&s1.grasp_indices[0], m, &Device::Cpu)?;
+        let point_graspness = s1
+            .graspness
+            .contiguous()?
+            .index_select(&indices, 0)?
+            .relu()?;
+        let ranked = grasp_scores
+            .broadcast_mul(&point_graspness.reshape((m, 1, 1))?)?
+            .flatten_all()?;
+        Ok(listwise_rank(&ranked, targets)?)
     }
 }
 
@@ -234,18 +257,11 @@ impl Objective for GraspObjective {
         let width_target = Tensor::from_vec(gt.width, shape, &cpu)?;
         let width_mask = Tensor::from_vec(gt.width_mask, shape, &cpu)?;
         let score = smooth_l1(&s2.grasp_scores, &score_target, 1.0)?.mean_all()?;
-        // What the read-out sorts by: score × graspness clamped at 0.
-        let indices = Tensor::from_slice(&s1.grasp_indices[0], m, &cpu)?;
-        let point_graspness = s1
-            .graspness
-            .contiguous()?
-            .index_select(&indices, 0)?
-            .relu()?;
-        let ranked = s2
-            .grasp_scores
-            .broadcast_mul(&point_graspness.reshape((m, 1, 1))?)?
-            .flatten_all()?;
-        let rank = listwise_rank(&ranked, &gt.score)?;
+        let rank = if self.rank_term {
+            self.rank_term(&s1, &s2.grasp_scores, &gt.score)?
+        } else {
+            None
+        };
         let width = masked_mean(
             &smooth_l1(&s2.grasp_widths, &width_target, 1.0)?,
             &width_mask,
@@ -367,6 +383,10 @@ mod tests {
             let net = GraspNet::new(Config::tiny().with_variant(variant), 3).unwrap();
             let mut objective = GraspObjective::new(net, 500);
             let sample = cube_sample(Augmentation::identity());
+            let mut rng = ChaCha8Rng::seed_from_u64(5);
+            let (_, parts) = total(&mut objective, &sample, &mut rng);
+            assert!(parts.rank.is_none(), "{variant}: L_r computed unasked");
+            objective.rank_term = true;
             let mut rng = ChaCha8Rng::seed_from_u64(5);
             let (paper, parts) = total(&mut objective, &sample, &mut rng);
             let rank = parts

@@ -195,6 +195,7 @@ pub fn run(args: &Options) -> anyhow::Result<()> {
         args.steps
     );
     let mut objective = GraspObjective::new(net, args.max_queries);
+    objective.rank_term = args.rank_weight > 0.0;
     let settings = LoopSettings {
         steps: args.steps,
         time_budget: args.minutes.map(|m| Duration::from_secs_f64(m * 60.0)),
