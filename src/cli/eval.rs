@@ -2,7 +2,8 @@
 //! or more stored splits of the synthetic benchmark.
 
 use crate::eval::planners::{
-    CollisionCheck, GraspFiles, GraspSource, ModelPlanner, Oracle, RandomPlanner, RankedByQuality,
+    CollisionCheck, GraspFiles, GraspSource, ModelPlanner, OccupancyInput, Oracle, RandomPlanner,
+    RankedByQuality,
 };
 use crate::eval::run::{SplitResult, evaluate_dataset};
 use crate::model::Readout;
@@ -58,6 +59,11 @@ pub struct Args {
     /// scene; set against the plain AP it shows how much the ranking loses).
     #[arg(long)]
     pub rank_by_quality: bool,
+    /// The occupancy of its query voxels the full model's grasp features and
+    /// `--collision-check occupancy` read: its prediction, or, as diagnostics,
+    /// the scene's truth (`true`: IoU is then 1) or every voxel occupied.
+    #[arg(long, value_enum, default_value = "predicted")]
+    pub occupancy_input: OccupancyInput,
     /// Grasps read out per grasp point of `--planner model`, its best (angle,
     /// depth) bins (1: the paper's arg-max; default: the service's read-out,
     /// `Readout::default()`).
@@ -110,6 +116,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             || args.planner == PlannerArg::Model,
         "--candidates-per-point and --unweighted-scores apply to --planner model only"
     );
+    anyhow::ensure!(
+        args.occupancy_input == OccupancyInput::Predicted || args.planner == PlannerArg::Model,
+        "--occupancy-input applies to --planner model only"
+    );
     let readout = Readout {
         candidates_per_point: args
             .candidates_per_point
@@ -158,6 +168,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                     seed: args.seed,
                     collision: args.collision_check,
                     width_margin: args.width_margin,
+                    occupancy_input: args.occupancy_input,
                 })
             }
         };

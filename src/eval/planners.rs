@@ -308,6 +308,24 @@ pub struct ModelPlanner<'a> {
     pub collision: CollisionCheck,
     /// Added to every grasp's width (m), capped at the gripper's maximum.
     pub width_margin: f32,
+    /// The occupancy of its query voxels the full model's grasp features and
+    /// the occupancy check read: its own prediction, or a diagnostic's.
+    pub occupancy_input: OccupancyInput,
+}
+
+/// What the full model is told about its query voxels' occupancy.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, clap::ValueEnum)]
+pub enum OccupancyInput {
+    /// Its own prediction (the model as trained and served).
+    #[default]
+    Predicted,
+    /// The scene's true occupancy (reads the scene): the AP that perfect
+    /// local occupancy would allow these weights.
+    True,
+    /// Every query voxel occupied: the shape features then see the gripper
+    /// region's outline, not the object; the AP lost says how much the grasp
+    /// head leans on the occupancy.
+    AllOccupied,
 }
 
 impl GraspSource for ModelPlanner<'_> {
@@ -325,10 +343,27 @@ impl GraspSource for ModelPlanner<'_> {
         );
         let seed = self.seed ^ ((view.scene_index as u64) << 20) ^ view.view_index as u64;
         let sampled = sample_points(points, self.net.config().num_points, seed);
-        let mut inference = self
-            .net
-            .infer(&[&sampled], seed)?
-            .pop()
+        let inferred = match self.occupancy_input {
+            OccupancyInput::Predicted => self.net.infer(&[&sampled], seed)?,
+            OccupancyInput::True => {
+                let occupied = |_: usize, centres: &[Point3]| {
+                    let occupied = |c: &Point3| view.scene.occupied(&(view.table_from_camera * c));
+                    centres
+                        .iter()
+                        .map(|c| f32::from(u8::from(occupied(c))))
+                        .collect()
+                };
+                self.net
+                    .infer_given_occupancy(&[&sampled], seed, &occupied)?
+            }
+            OccupancyInput::AllOccupied => {
+                let all = |_: usize, centres: &[Point3]| vec![1.0; centres.len()];
+                self.net.infer_given_occupancy(&[&sampled], seed, &all)?
+            }
+        };
+        let mut inference = inferred
+            .into_iter()
+            .next()
             .ok_or_else(|| anyhow::anyhow!("the model returned no result"))?;
         widen(&mut inference.grasps, self.width_margin, MAX_WIDTH);
         let occupancy = match (self.collision, &inference.occupancy) {

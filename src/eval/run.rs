@@ -112,7 +112,7 @@ pub fn evaluate_dataset(
 mod tests {
     use super::*;
     use crate::eval::planners::{
-        CollisionCheck, ModelPlanner, Oracle, RandomPlanner, RankedByQuality,
+        CollisionCheck, ModelPlanner, OccupancyInput, Oracle, RandomPlanner, RankedByQuality,
     };
     use crate::synth::dataset::generate_all;
     use crate::synth::dataset::tests::{ToySource, toy_manifest};
@@ -182,6 +182,7 @@ mod tests {
             seed: 0,
             collision: CollisionCheck::None,
             width_margin: 0.0,
+            occupancy_input: OccupancyInput::Predicted,
         };
         let m = evaluate_dataset(&dir, &source, &mut model, 10, &|| {}).unwrap();
         assert_eq!(m.ap.views(), 1);
@@ -193,6 +194,22 @@ mod tests {
             assert!(c.grasps <= m.grasps, "{collision:?} only removes grasps");
         }
         assert!(m.occupancy.total() > 0);
+        // Given the scene's own occupancy, the model's local regions score
+        // perfectly; given every voxel occupied, as calling all occupied does.
+        let mut told = ModelPlanner {
+            occupancy_input: OccupancyInput::True,
+            ..model
+        };
+        let t = evaluate_dataset(&dir, &source, &mut told, 10, &|| {}).unwrap();
+        assert_eq!(t.occupancy.total(), m.occupancy.total());
+        assert_eq!(t.occupancy.iou(), 1.0);
+        assert!(m.occupancy.iou() < 1.0);
+        let mut all = ModelPlanner {
+            occupancy_input: OccupancyInput::AllOccupied,
+            ..model
+        };
+        let a = evaluate_dataset(&dir, &source, &mut all, 10, &|| {}).unwrap();
+        assert_eq!(a.occupancy.iou(), a.occupancy.all_occupied_iou());
         let _ = std::fs::remove_dir_all(&dir);
     }
 }

@@ -492,6 +492,7 @@ impl GraspNet {
             rotations,
             queries,
             refined_rotations,
+            None,
             &mut StageTimer::new(),
         )
     }
@@ -503,6 +504,7 @@ impl GraspNet {
         rotations: &[Matrix3],
         queries: &[QueryVoxels],
         refined_rotations: Option<&[Matrix3]>,
+        given_occupancy: Option<&[f32]>,
         timer: &mut StageTimer,
     ) -> anyhow::Result<Stage2> {
         let total: usize = s1.grasp_points.iter().map(Vec::len).sum();
@@ -532,6 +534,7 @@ impl GraspNet {
                     rotations,
                     queries,
                     refined_rotations,
+                    given_occupancy,
                     timer,
                 )?;
                 let feature = if cfg.grasp_crop {
@@ -705,15 +708,27 @@ impl GraspNet {
         rotations: &[Matrix3],
         queries: &[QueryVoxels],
         refined_rotations: Option<&[Matrix3]>,
+        given_occupancy: Option<&[f32]>,
         timer: &mut StageTimer,
     ) -> anyhow::Result<(Tensor, Tensor, Tensor, Vec<Matrix3>)> {
         for (b, q) in queries.iter().enumerate() {
             anyhow::ensure!(!q.is_empty(), "cloud {b} has no query voxel");
         }
         let (f_query, logits, _planes) = self.query_features(clouds, s1, queries, timer)?;
-        let probability: Vec<f32> = candle_nn::ops::sigmoid(&logits.detach())?
-            .to_dtype(DType::F32)?
-            .to_vec1()?;
+        let probability: Vec<f32> = match given_occupancy {
+            Some(given) => {
+                anyhow::ensure!(
+                    given.len() == logits.dim(0)?,
+                    "{} given occupancies for {} query voxels",
+                    given.len(),
+                    logits.dim(0)?
+                );
+                given.to_vec()
+            }
+            None => candle_nn::ops::sigmoid(&logits.detach())?
+                .to_dtype(DType::F32)?
+                .to_vec1()?,
+        };
         let first = self.shape_features(s1, rotations, queries, &probability, &f_query)?;
         timer.lap("shape_feature");
         let mut refined_scores = self
@@ -739,6 +754,33 @@ impl GraspNet {
     /// query voxel (full), and per-stage times. Deterministic in (clouds,
     /// seed); each cloud's result is the same alone or in a batch.
     pub fn infer(&self, clouds: &[&[Point3]], seed: u64) -> anyhow::Result<Vec<Inference>> {
+        self.infer_with(clouds, seed, None)
+    }
+
+    /// [`Self::infer`] with the occupancy of the query voxels given instead
+    /// of predicted (full variant): `given(b, centres)` answers 1 (occupied)
+    /// or 0 for cloud `b`'s query voxel centres, and both the shape features
+    /// and the returned occupancy use it. A diagnostic (`occugrasp eval
+    /// --true-occupancy`): how far better occupancy would carry the grasps.
+    pub fn infer_given_occupancy(
+        &self,
+        clouds: &[&[Point3]],
+        seed: u64,
+        given: &dyn Fn(usize, &[Point3]) -> Vec<f32>,
+    ) -> anyhow::Result<Vec<Inference>> {
+        anyhow::ensure!(
+            self.config.variant == Variant::Full,
+            "only the full variant uses occupancy"
+        );
+        self.infer_with(clouds, seed, Some(given))
+    }
+
+    fn infer_with(
+        &self,
+        clouds: &[&[Point3]],
+        seed: u64,
+        given: Option<&dyn Fn(usize, &[Point3]) -> Vec<f32>>,
+    ) -> anyhow::Result<Vec<Inference>> {
         let mut timer = StageTimer::new();
         let s1 = self.stage1_timed(clouds, seed, Mode::Infer, &mut timer)?;
         let rotations = self.approach_rotations(&s1.view_scores)?;
@@ -755,7 +797,22 @@ impl GraspNet {
             Variant::NoOccupancy => Vec::new(),
         };
         timer.lap("local_region");
-        let s2 = self.stage2_timed(clouds, &s1, &rotations, &queries, None, &mut timer)?;
+        let given: Option<Vec<f32>> = given.map(|f| {
+            queries
+                .iter()
+                .enumerate()
+                .flat_map(|(b, q)| f(b, &q.centres))
+                .collect()
+        });
+        let s2 = self.stage2_timed(
+            clouds,
+            &s1,
+            &rotations,
+            &queries,
+            None,
+            given.as_deref(),
+            &mut timer,
+        )?;
         let scores = s2
             .grasp_scores
             .to_dtype(DType::F32)?
@@ -766,13 +823,14 @@ impl GraspNet {
             .to_dtype(DType::F32)?
             .flatten_from(1)?
             .to_vec2::<f32>()?;
-        let probability: Option<Vec<f32>> = match &s2.occupancy_logits {
-            Some(l) => Some(
+        let probability: Option<Vec<f32>> = match (&s2.occupancy_logits, given) {
+            (_, Some(given)) => Some(given),
+            (Some(l), None) => Some(
                 candle_nn::ops::sigmoid(l)?
                     .to_dtype(DType::F32)?
                     .to_vec1()?,
             ),
-            None => None,
+            (None, None) => None,
         };
         let k = self.grasps_per_point();
         let mut bins: Vec<usize> = Vec::with_capacity(scores.first().map_or(0, Vec::len));

@@ -89,6 +89,55 @@ fn inference_is_deterministic_and_seed_dependent() -> anyhow::Result<()> {
 }
 
 #[test]
+fn given_occupancy_replaces_the_prediction_in_the_features_and_the_output() -> anyhow::Result<()> {
+    let net = GraspNet::new(Config::tiny(), 1)?;
+    let c = &clouds(1)[0];
+    let predicted = net.infer(&[c], 3)?.remove(0);
+    // Occupied where the prediction says free and free where it says occupied.
+    let flipped: Vec<f32> = predicted
+        .occupancy
+        .as_ref()
+        .unwrap()
+        .probability
+        .iter()
+        .map(|&p| if p > 0.5 { 0.0 } else { 1.0 })
+        .collect();
+    let given = |b: usize, centres: &[Point3]| {
+        assert_eq!((b, centres.len()), (0, flipped.len()));
+        flipped.clone()
+    };
+    let out = net.infer_given_occupancy(&[c], 3, &given)?.remove(0);
+    let occupancy = out.occupancy.as_ref().unwrap();
+    assert_eq!(occupancy.probability, flipped);
+    assert_eq!(
+        occupancy.centres,
+        predicted.occupancy.as_ref().unwrap().centres
+    );
+    // The shape features read the given occupancy, so the scores move.
+    let moved = out
+        .grasps
+        .iter()
+        .zip(&predicted.grasps)
+        .filter(|(a, b)| a.score != b.score)
+        .count();
+    assert!(moved > 0, "no score changed");
+    // The predicted occupancy given back reproduces plain inference.
+    let own = predicted.occupancy.as_ref().unwrap().probability.clone();
+    let same = net
+        .infer_given_occupancy(&[c], 3, &|_, _| own.clone())?
+        .remove(0);
+    assert_same(&same, &predicted, 0.0);
+    // A wrong count is an error; the ablation has no occupancy to replace.
+    assert!(
+        net.infer_given_occupancy(&[c], 3, &|_, _| vec![1.0])
+            .is_err()
+    );
+    let ablation = GraspNet::new(Config::tiny().with_variant(Variant::NoOccupancy), 1)?;
+    assert!(ablation.infer_given_occupancy(&[c], 3, &given).is_err());
+    Ok(())
+}
+
+#[test]
 fn empty_or_bad_clouds_are_errors_not_panics() -> anyhow::Result<()> {
     let net = GraspNet::new(Config::tiny(), 1)?;
     assert!(net.infer(&[], 0).is_err());

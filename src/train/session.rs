@@ -20,7 +20,7 @@ use super::loss::LossWeights;
 use super::objective::GraspObjective;
 use super::trainer::{Figures, LoopSettings, Summary, train};
 use crate::cli::train::Options;
-use crate::eval::planners::{CollisionCheck, ModelPlanner};
+use crate::eval::planners::{CollisionCheck, ModelPlanner, OccupancyInput};
 use crate::eval::run::evaluate_dataset;
 use crate::model::{Config, GraspNet, Variant};
 
@@ -35,6 +35,7 @@ pub fn validate(net: &GraspNet, split: &SplitData, views: usize) -> anyhow::Resu
         seed: 0,
         collision: CollisionCheck::None,
         width_margin: 0.0,
+        occupancy_input: OccupancyInput::Predicted,
     };
     let r = evaluate_dataset(
         &split.dir,
