@@ -113,6 +113,12 @@ pub struct Options {
     /// paper's; 0 = off). Its values are logged in the `rank` column.
     #[arg(long, default_value_t = 0.0)]
     pub rank_weight: f64,
+    /// Full variant: the shape features select from the sampled query
+    /// voxels' true occupancy instead of the predicted one (teacher forcing;
+    /// a diagnostic run, evaluated with `occugrasp eval --occupancy-input
+    /// true`). The occupancy head still learns from L_o.
+    #[arg(long)]
+    pub teacher_occupancy: bool,
     /// Samples per optimizer step, their gradients averaged (gradient
     /// accumulation: batch k at the memory of batch 1). `--steps` counts
     /// optimizer steps; the lr decay counts epochs of samples.

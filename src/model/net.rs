@@ -477,7 +477,9 @@ impl GraspNet {
     /// directions) to grasp scores/widths. Full: `queries` per cloud are the
     /// query voxels (inference: the whole local region; training: the
     /// caller's sample); `refined_rotations` = None crops the second time at
-    /// the refined views' argmax (inference), Some at the given ones.
+    /// the refined views' argmax (inference), Some at the given ones;
+    /// `given_occupancy` (full, one value per query voxel) replaces the
+    /// predicted occupancy the shape features select from (teacher forcing).
     pub fn forward_stage2(
         &self,
         clouds: &[&[Point3]],
@@ -485,6 +487,7 @@ impl GraspNet {
         rotations: &[Matrix3],
         queries: &[QueryVoxels],
         refined_rotations: Option<&[Matrix3]>,
+        given_occupancy: Option<&[f32]>,
     ) -> anyhow::Result<Stage2> {
         self.stage2_timed(
             clouds,
@@ -492,7 +495,7 @@ impl GraspNet {
             rotations,
             queries,
             refined_rotations,
-            None,
+            given_occupancy,
             &mut StageTimer::new(),
         )
     }

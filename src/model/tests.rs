@@ -380,7 +380,7 @@ fn residual_refinement_adds_the_refinement_to_the_first_views() -> anyhow::Resul
     let m = s1.grasp_points[0].len();
     let rotations = vec![Matrix3::identity(); m];
     let region = net.local_region(&s1.grasp_points[0], &rotations);
-    let s2 = net.forward_stage2(&[cloud], &s1, &rotations, &[region], Some(&rotations))?;
+    let s2 = net.forward_stage2(&[cloud], &s1, &rotations, &[region], Some(&rotations), None)?;
     let refined = s2.refined_view_scores.expect("full variant");
     let diff = ((refined - (&s1.view_scores + 0.25)?)?.abs()?)
         .max_all()?
@@ -484,7 +484,7 @@ fn training_loss(net: &GraspNet, cloud: &[Point3], weights_seed: u64) -> anyhow:
             .collect()
     };
     let region = net.local_region(&s1.grasp_points[0], &rotations);
-    let s2 = net.forward_stage2(&[cloud], &s1, &rotations, &[region], Some(&rotations))?;
+    let s2 = net.forward_stage2(&[cloud], &s1, &rotations, &[region], Some(&rotations), None)?;
     let mut terms = vec![
         s1.objectness.clone(),
         s1.graspness.clone(),

@@ -47,6 +47,9 @@ pub struct GraspObjective {
     pub max_queries: usize,
     /// Compute the ranking term L_r (only a run that weights it needs it).
     pub rank_term: bool,
+    /// The shape features select from the sampled query voxels' true
+    /// occupancy, not the predicted one (teacher forcing; a diagnostic run).
+    pub teacher_occupancy: bool,
     views: Vec<Vector3>,
 }
 
@@ -57,6 +60,7 @@ impl GraspObjective {
             net,
             max_queries,
             rank_term: false,
+            teacher_occupancy: false,
             views,
         }
     }
@@ -237,12 +241,18 @@ impl Objective for GraspObjective {
             }
             Variant::NoOccupancy => (Vec::new(), Vec::new()),
         };
-        let s2 =
-            self.net
-                .forward_stage2(&clouds, &s1, &st.rotations, &queries, Some(&st.rotations))?;
+        let given = self.teacher_occupancy.then_some(occupied.as_slice());
+        let s2 = self.net.forward_stage2(
+            &clouds,
+            &s1,
+            &st.rotations,
+            &queries,
+            Some(&st.rotations),
+            given,
+        )?;
         let occupancy = match &s2.occupancy_logits {
             Some(logits) => {
-                let target = Tensor::from_vec(occupied, logits.dims1()?, &cpu)?;
+                let target = Tensor::from_slice(&occupied, logits.dims1()?, &cpu)?;
                 Some(bce_with_logits(logits, &target)?.mean_all()?)
             }
             None => None,
@@ -406,6 +416,23 @@ mod tests {
                 "{variant}: {weighted} vs {paper} + 0.5·{rank}"
             );
         }
+    }
+
+    #[test]
+    fn teacher_forcing_moves_the_grasp_terms_but_not_the_occupancy_loss() {
+        let scalar = |t: &Tensor| t.to_scalar::<f32>().unwrap();
+        let net = GraspNet::new(Config::tiny(), 3).unwrap();
+        let mut objective = GraspObjective::new(net, 500);
+        let sample = cube_sample(Augmentation::identity());
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        let (_, own) = total(&mut objective, &sample, &mut rng);
+        objective.teacher_occupancy = true;
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        let (_, taught) = total(&mut objective, &sample, &mut rng);
+        // The same queries and logits: only what the shape features read changed.
+        let occupancy = |p: &LossParts| scalar(p.occupancy.as_ref().unwrap());
+        assert_eq!(occupancy(&own), occupancy(&taught));
+        assert_ne!(scalar(&own.score), scalar(&taught.score));
     }
 
     #[test]

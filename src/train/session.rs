@@ -114,6 +114,9 @@ fn run_identity(args: &Options, config: &Config, set: &TrainSet) -> serde_json::
     if args.samples_per_step != 1 {
         identity["samples_per_step"] = serde_json::json!(args.samples_per_step);
     }
+    if args.teacher_occupancy {
+        identity["teacher_occupancy"] = serde_json::json!(true);
+    }
     identity
 }
 
@@ -169,6 +172,10 @@ pub fn run(args: &Options) -> anyhow::Result<()> {
         );
     }
     let config = model_config(args)?;
+    anyhow::ensure!(
+        !args.teacher_occupancy || config.variant == Variant::Full,
+        "--teacher-occupancy needs the full variant"
+    );
     let splits = args
         .data
         .iter()
@@ -197,6 +204,7 @@ pub fn run(args: &Options) -> anyhow::Result<()> {
     );
     let mut objective = GraspObjective::new(net, args.max_queries);
     objective.rank_term = args.rank_weight > 0.0;
+    objective.teacher_occupancy = args.teacher_occupancy;
     let settings = LoopSettings {
         steps: args.steps,
         time_budget: args.minutes.map(|m| Duration::from_secs_f64(m * 60.0)),
