@@ -88,7 +88,7 @@ fn bench_training_step(net: &GraspNet, cloud: &[Point3], runs: usize) -> anyhow:
             Variant::Full => vec![net.local_region(&s1.grasp_points[0], &rotations)],
             Variant::NoOccupancy => Vec::new(),
         };
-        let s2 = net.forward_stage2(&[cloud], &s1, &rotations, &queries, Some(&rotations))?;
+        let s2 = net.forward_stage2(&[cloud], &s1, &rotations, &queries, Some(&rotations), None)?;
         let mut loss = (s1.objectness.sum_all()? + s1.graspness.sum_all()?)?;
         loss = (loss
             + s1.view_scores.sum_all()?

@@ -187,6 +187,10 @@ pub struct Stage2 {
     pub rotations: Vec<Matrix3>,
 }
 
+/// The occupancy (1 / 0 per centre) of cloud `b`'s query voxels, given to
+/// [`GraspNet::infer_given_occupancy`] in place of the prediction.
+pub type GivenOccupancy<'a> = &'a dyn Fn(usize, &[Point3]) -> Vec<f32>;
+
 /// The network.
 #[derive(Clone)]
 pub struct GraspNet {
@@ -500,6 +504,7 @@ impl GraspNet {
         )
     }
 
+    #[allow(clippy::too_many_arguments)]
     fn stage2_timed(
         &self,
         clouds: &[&[Point3]],
@@ -703,7 +708,7 @@ impl GraspNet {
         Ok(Tensor::cat(&[&f_shape, &f_keys], 1)?)
     }
 
-    #[allow(clippy::type_complexity)]
+    #[allow(clippy::type_complexity, clippy::too_many_arguments)]
     fn occupancy_branch(
         &self,
         clouds: &[&[Point3]],
@@ -769,7 +774,7 @@ impl GraspNet {
         &self,
         clouds: &[&[Point3]],
         seed: u64,
-        given: &dyn Fn(usize, &[Point3]) -> Vec<f32>,
+        given: GivenOccupancy<'_>,
     ) -> anyhow::Result<Vec<Inference>> {
         anyhow::ensure!(
             self.config.variant == Variant::Full,
@@ -782,7 +787,7 @@ impl GraspNet {
         &self,
         clouds: &[&[Point3]],
         seed: u64,
-        given: Option<&dyn Fn(usize, &[Point3]) -> Vec<f32>>,
+        given: Option<GivenOccupancy<'_>>,
     ) -> anyhow::Result<Vec<Inference>> {
         let mut timer = StageTimer::new();
         let s1 = self.stage1_timed(clouds, seed, Mode::Infer, &mut timer)?;
