@@ -346,15 +346,14 @@ impl GraspSource for ModelPlanner<'_> {
         let inferred = match self.occupancy_input {
             OccupancyInput::Predicted => self.net.infer(&[&sampled], seed)?,
             OccupancyInput::True => {
-                let occupied = |_: usize, centres: &[Point3]| {
-                    let occupied = |c: &Point3| view.scene.occupied(&(view.table_from_camera * c));
+                let occupied = |c: &Point3| view.scene.occupied(&(view.table_from_camera * c));
+                let truth = |_: usize, centres: &[Point3]| {
                     centres
                         .iter()
                         .map(|c| f32::from(u8::from(occupied(c))))
                         .collect()
                 };
-                self.net
-                    .infer_given_occupancy(&[&sampled], seed, &occupied)?
+                self.net.infer_given_occupancy(&[&sampled], seed, &truth)?
             }
             OccupancyInput::AllOccupied => {
                 let all = |_: usize, centres: &[Point3]| vec![1.0; centres.len()];

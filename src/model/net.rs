@@ -723,7 +723,8 @@ impl GraspNet {
             anyhow::ensure!(!q.is_empty(), "cloud {b} has no query voxel");
         }
         let (f_query, logits, _planes) = self.query_features(clouds, s1, queries, timer)?;
-        let probability: Vec<f32> = match given_occupancy {
+        let predicted: Vec<f32>;
+        let probability: &[f32] = match given_occupancy {
             Some(given) => {
                 anyhow::ensure!(
                     given.len() == logits.dim(0)?,
@@ -731,13 +732,16 @@ impl GraspNet {
                     given.len(),
                     logits.dim(0)?
                 );
-                given.to_vec()
+                given
             }
-            None => candle_nn::ops::sigmoid(&logits.detach())?
-                .to_dtype(DType::F32)?
-                .to_vec1()?,
+            None => {
+                predicted = candle_nn::ops::sigmoid(&logits.detach())?
+                    .to_dtype(DType::F32)?
+                    .to_vec1()?;
+                &predicted
+            }
         };
-        let first = self.shape_features(s1, rotations, queries, &probability, &f_query)?;
+        let first = self.shape_features(s1, rotations, queries, probability, &f_query)?;
         timer.lap("shape_feature");
         let mut refined_scores = self
             .refine
@@ -752,7 +756,7 @@ impl GraspNet {
             None => self.approach_rotations(&refined_scores)?,
         };
         timer.lap("refine_view");
-        let second = self.shape_features(s1, &refined, queries, &probability, &f_query)?;
+        let second = self.shape_features(s1, &refined, queries, probability, &f_query)?;
         timer.lap("shape_feature_refined");
         Ok((second, logits, refined_scores, refined))
     }
@@ -769,7 +773,7 @@ impl GraspNet {
     /// of predicted (full variant): `given(b, centres)` answers 1 (occupied)
     /// or 0 for cloud `b`'s query voxel centres, and both the shape features
     /// and the returned occupancy use it. A diagnostic (`occugrasp eval
-    /// --true-occupancy`): how far better occupancy would carry the grasps.
+    /// --occupancy-input`): how far better occupancy would carry the grasps.
     pub fn infer_given_occupancy(
         &self,
         clouds: &[&[Point3]],
