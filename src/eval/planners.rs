@@ -53,6 +53,13 @@ impl ViewInput<'_> {
             table_from_camera: self.table_from_camera,
         }
     }
+
+    /// Whether a camera-frame point lies inside an object or the table slab
+    /// of the exact scene: the truth the occupancy is scored against.
+    pub fn occupied(&self, camera_point: &Point3) -> bool {
+        self.scene
+            .occupied(&(self.table_from_camera * camera_point))
+    }
 }
 
 /// A planner under evaluation: camera-frame grasps (and optionally occupancy)
@@ -346,11 +353,10 @@ impl GraspSource for ModelPlanner<'_> {
         let inferred = match self.occupancy_input {
             OccupancyInput::Predicted => self.net.infer(&[&sampled], seed)?,
             OccupancyInput::True => {
-                let occupied = |c: &Point3| view.scene.occupied(&(view.table_from_camera * c));
                 let truth = |_: usize, centres: &[Point3]| {
                     centres
                         .iter()
-                        .map(|c| f32::from(u8::from(occupied(c))))
+                        .map(|c| f32::from(u8::from(view.occupied(c))))
                         .collect()
                 };
                 self.net.infer_given_occupancy(&[&sampled], seed, &truth)?

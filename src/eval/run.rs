@@ -4,7 +4,6 @@ use crate::eval::ap::ApAccumulator;
 use crate::eval::occupancy::OccupancyCounts;
 use crate::eval::planners::{GraspSource, ViewInput};
 use crate::eval::view::OutcomeCounts;
-use crate::geometry::Point3;
 use crate::synth::collide::SceneCollider;
 use crate::synth::dataset::{ObjectSource, load_scene, load_view, read_manifest};
 use std::path::Path;
@@ -96,8 +95,7 @@ pub fn evaluate_dataset(
             result.grasps += inference.grasps.len();
             if let Some(occupancy) = &inference.occupancy {
                 for (c, &p) in occupancy.centres.iter().zip(&occupancy.probability) {
-                    let table_point: Point3 = view.table_from_camera * c;
-                    result.occupancy.add(p, loaded.scene.occupied(&table_point));
+                    result.occupancy.add(p, input.occupied(c));
                 }
                 result.occupancy_views += 1;
             }

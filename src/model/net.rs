@@ -809,7 +809,7 @@ impl GraspNet {
             Variant::NoOccupancy => Vec::new(),
         };
         timer.lap("local_region");
-        let given: Option<Vec<f32>> = given.map(|f| {
+        let given_occupancy: Option<Vec<f32>> = given.map(|f| {
             queries
                 .iter()
                 .enumerate()
@@ -822,7 +822,7 @@ impl GraspNet {
             &rotations,
             &queries,
             None,
-            given.as_deref(),
+            given_occupancy.as_deref(),
             &mut timer,
         )?;
         let scores = s2
@@ -835,7 +835,7 @@ impl GraspNet {
             .to_dtype(DType::F32)?
             .flatten_from(1)?
             .to_vec2::<f32>()?;
-        let probability: Option<Vec<f32>> = match (&s2.occupancy_logits, given) {
+        let probability: Option<Vec<f32>> = match (&s2.occupancy_logits, given_occupancy) {
             (_, Some(given)) => Some(given),
             (Some(l), None) => Some(
                 candle_nn::ops::sigmoid(l)?
