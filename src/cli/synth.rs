@@ -52,6 +52,18 @@ pub struct Args {
     /// Label grasps drawn by --preview.
     #[arg(long, default_value_t = 12)]
     pub preview_grasps: usize,
+    /// Depth noise σ per squared metre of depth (m⁻¹; `synth::noise`).
+    #[arg(long, default_value_t = NoiseModel::default().sigma_per_m2)]
+    pub noise_sigma: f32,
+    /// Probability of dropping a pixel next to a depth jump.
+    #[arg(long, default_value_t = NoiseModel::default().edge_drop)]
+    pub noise_edge_drop: f32,
+    /// Most missing discs per image (a RealSense's specular and texture holes).
+    #[arg(long, default_value_t = NoiseModel::default().max_patches)]
+    pub noise_patches: u32,
+    /// Largest missing disc's radius in pixels at 640 pixels of width.
+    #[arg(long, default_value_t = NoiseModel::default().patch_radius.1)]
+    pub noise_patch_radius: f32,
 }
 
 impl Args {
@@ -66,7 +78,19 @@ impl Args {
             objects: (0..source.count()).map(|i| source.name(i)).collect(),
             objects_per_scene: (self.min_objects, self.max_objects),
             intrinsics: crate::synth::render::benchmark_intrinsics(self.downscale),
-            noise: NoiseModel::default(),
+            noise: self.noise(),
+        }
+    }
+
+    /// The default noise model with the `--noise-*` values.
+    fn noise(&self) -> NoiseModel {
+        let default = NoiseModel::default();
+        NoiseModel {
+            sigma_per_m2: self.noise_sigma,
+            edge_drop: self.noise_edge_drop,
+            max_patches: self.noise_patches,
+            patch_radius: (default.patch_radius.0, self.noise_patch_radius),
+            ..default
         }
     }
 }
@@ -78,6 +102,15 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         "--downscale must be in 1..=16"
     );
     anyhow::ensure!(args.views >= 1, "--views must be at least 1");
+    anyhow::ensure!(
+        args.noise_sigma >= 0.0 && (0.0..=1.0).contains(&args.noise_edge_drop),
+        "--noise-sigma must be ≥ 0 and --noise-edge-drop in 0..=1"
+    );
+    anyhow::ensure!(
+        args.noise_patch_radius >= NoiseModel::default().patch_radius.0,
+        "--noise-patch-radius must be at least {} px",
+        NoiseModel::default().patch_radius.0
+    );
     let started = Instant::now();
     let source = LibrarySource::new(
         args.split.split(),
@@ -125,4 +158,57 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         scenes_s / generated.max(1) as f64
     );
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::Parser;
+
+    #[derive(clap::Parser)]
+    struct Command {
+        #[command(flatten)]
+        args: Args,
+    }
+
+    fn noise_of(flags: &[&str]) -> NoiseModel {
+        let argv = ["synth", "--out", "x"].iter().chain(flags);
+        Command::try_parse_from(argv).unwrap().args.noise()
+    }
+
+    #[test]
+    fn noise_flags_change_only_their_own_constants() {
+        assert_eq!(noise_of(&[]), NoiseModel::default());
+        let heavy = noise_of(&[
+            "--noise-patches",
+            "120",
+            "--noise-patch-radius",
+            "20",
+            "--noise-sigma",
+            "0.008",
+            "--noise-edge-drop",
+            "0.9",
+        ]);
+        let default = NoiseModel::default();
+        assert_eq!(
+            heavy,
+            NoiseModel {
+                sigma_per_m2: 0.008,
+                edge_drop: 0.9,
+                max_patches: 120,
+                patch_radius: (default.patch_radius.0, 20.0),
+                ..default
+            }
+        );
+    }
+
+    #[test]
+    fn out_of_range_noise_is_refused_before_anything_is_written() {
+        for flags in [["--noise-patch-radius", "1"], ["--noise-edge-drop", "1.5"]] {
+            let argv = ["synth", "--out", "/nonexistent/x"].iter().chain(&flags);
+            let args = Command::try_parse_from(argv).unwrap().args;
+            let error = run(args).unwrap_err().to_string();
+            assert!(error.contains("--noise-"), "{error}");
+        }
+    }
 }
