@@ -4,8 +4,10 @@ use crate::eval::ap::ApAccumulator;
 use crate::eval::occupancy::OccupancyCounts;
 use crate::eval::planners::{GraspSource, ViewInput};
 use crate::eval::view::OutcomeCounts;
+use crate::geometry::voxel::{VoxelKey, voxel_key};
 use crate::synth::collide::SceneCollider;
 use crate::synth::dataset::{ObjectSource, load_scene, load_view, read_manifest};
+use std::collections::HashSet;
 use std::path::Path;
 use std::time::Instant;
 
@@ -18,6 +20,12 @@ pub struct SplitResult {
     pub ap: ApAccumulator,
     /// Occupancy counts (views that returned occupancy only).
     pub occupancy: OccupancyCounts,
+    /// The planner's occupancy counts on the query voxels that hold no
+    /// observed point: how well it infers the geometry the camera missed.
+    pub occupancy_hidden: OccupancyCounts,
+    /// The counts of the trivial predictor that calls a query voxel occupied
+    /// exactly when it holds an observed point (what the cloud alone says).
+    pub observed_points: OccupancyCounts,
     /// Views whose planner returned occupancy.
     pub occupancy_views: usize,
     /// Wall time spent scoring (not planning), seconds.
@@ -47,6 +55,9 @@ impl SplitResult {
             v["f1"] = self.occupancy.f1().into();
             v["occupancy_voxels"] = self.occupancy.total().into();
             v["iou_all_occupied"] = self.occupancy.all_occupied_iou().into();
+            v["iou_hidden"] = self.occupancy_hidden.iou().into();
+            v["hidden_voxels"] = self.occupancy_hidden.total().into();
+            v["iou_observed_points"] = self.observed_points.iou().into();
         }
         v
     }
@@ -94,8 +105,19 @@ pub fn evaluate_dataset(
             result.outcomes.merge(&score.outcomes);
             result.grasps += inference.grasps.len();
             if let Some(occupancy) = &inference.occupancy {
+                let v = occupancy.voxel_size;
+                let seen: HashSet<VoxelKey> =
+                    input.cloud.points.iter().map(|p| voxel_key(p, v)).collect();
                 for (c, &p) in occupancy.centres.iter().zip(&occupancy.probability) {
-                    result.occupancy.add(p, input.occupied(c));
+                    let occupied = input.occupied(c);
+                    let observed = seen.contains(&voxel_key(c, v));
+                    result.occupancy.add(p, occupied);
+                    result
+                        .observed_points
+                        .add(if observed { 1.0 } else { 0.0 }, occupied);
+                    if !observed {
+                        result.occupancy_hidden.add(p, occupied);
+                    }
                 }
                 result.occupancy_views += 1;
             }
@@ -201,7 +223,16 @@ mod tests {
         let t = evaluate_dataset(&dir, &source, &mut told, 10, &|| {}).unwrap();
         assert_eq!(t.occupancy.total(), m.occupancy.total());
         assert_eq!(t.occupancy.iou(), 1.0);
+        assert_eq!(t.occupancy_hidden.iou(), 1.0);
         assert!(m.occupancy.iou() < 1.0);
+        // Every query voxel is either hidden or holds an observed point, and
+        // the points-only predictor calls exactly the latter occupied.
+        let with_points = m.observed_points.true_positive + m.observed_points.false_positive;
+        assert!(with_points > 0 && m.occupancy_hidden.total() > 0);
+        assert_eq!(
+            with_points + m.occupancy_hidden.total(),
+            m.occupancy.total()
+        );
         let mut all = ModelPlanner {
             occupancy_input: OccupancyInput::AllOccupied,
             ..model
