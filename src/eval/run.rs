@@ -106,11 +106,11 @@ pub fn evaluate_dataset(
             result.grasps += inference.grasps.len();
             if let Some(occupancy) = &inference.occupancy {
                 let v = occupancy.voxel_size;
-                let seen: HashSet<VoxelKey> =
+                let observed_cells: HashSet<VoxelKey> =
                     input.cloud.points.iter().map(|p| voxel_key(p, v)).collect();
                 for (c, &p) in occupancy.centres.iter().zip(&occupancy.probability) {
                     let occupied = input.occupied(c);
-                    let observed = seen.contains(&voxel_key(c, v));
+                    let observed = observed_cells.contains(&voxel_key(c, v));
                     result.occupancy.add(p, occupied);
                     result
                         .observed_points
