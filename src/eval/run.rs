@@ -4,10 +4,9 @@ use crate::eval::ap::ApAccumulator;
 use crate::eval::occupancy::OccupancyCounts;
 use crate::eval::planners::{GraspSource, ViewInput};
 use crate::eval::view::OutcomeCounts;
-use crate::geometry::voxel::{VoxelKey, voxel_key};
+use crate::geometry::voxel::{VoxelMap, voxel_key};
 use crate::synth::collide::SceneCollider;
 use crate::synth::dataset::{ObjectSource, load_scene, load_view, read_manifest};
-use std::collections::HashSet;
 use std::path::Path;
 use std::time::Instant;
 
@@ -106,15 +105,19 @@ pub fn evaluate_dataset(
             result.grasps += inference.grasps.len();
             if let Some(occupancy) = &inference.occupancy {
                 let v = occupancy.voxel_size;
-                let observed_cells: HashSet<VoxelKey> =
-                    input.cloud.points.iter().map(|p| voxel_key(p, v)).collect();
+                let observed_cells: VoxelMap<()> = input
+                    .cloud
+                    .points
+                    .iter()
+                    .map(|p| (voxel_key(p, v), ()))
+                    .collect();
                 for (c, &p) in occupancy.centres.iter().zip(&occupancy.probability) {
                     let occupied = input.occupied(c);
-                    let observed = observed_cells.contains(&voxel_key(c, v));
+                    let observed = observed_cells.contains_key(&voxel_key(c, v));
                     result.occupancy.add(p, occupied);
                     result
                         .observed_points
-                        .add(if observed { 1.0 } else { 0.0 }, occupied);
+                        .add(f32::from(u8::from(observed)), occupied);
                     if !observed {
                         result.occupancy_hidden.add(p, occupied);
                     }
