@@ -6,7 +6,7 @@
 use std::time::Instant;
 
 use occugrasp::synth::labels::{LabelConfig, compute_labels};
-use occugrasp::synth::objects::{Split, library};
+use occugrasp::synth::objects::{Library, Split, library};
 
 /// CPU seconds (user + system) used by this process so far, all threads.
 fn process_cpu_seconds() -> f64 {
@@ -42,7 +42,7 @@ fn main() -> anyhow::Result<()> {
     );
     let mut total = 0.0;
     let mut total_cpu = 0.0;
-    for obj in library(split, count, 0) {
+    for obj in library(Library::Primitives, split, count, 0) {
         let (start, cpu_start) = (Instant::now(), process_cpu_seconds());
         let labels = compute_labels(&obj, &config);
         let secs = start.elapsed().as_secs_f64();

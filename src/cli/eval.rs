@@ -136,8 +136,13 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     for dir in &args.data {
         let manifest = read_manifest(dir)?;
         let split = SplitArg::from_str(&manifest.split).map_err(anyhow::Error::msg)?;
-        let source =
-            LibrarySource::new(split.split(), args.objects, args.library_seed, &args.cache)?;
+        let source = LibrarySource::new(
+            manifest.library,
+            split.split(),
+            args.objects,
+            args.library_seed,
+            &args.cache,
+        )?;
         let names: Vec<String> = (0..crate::synth::dataset::ObjectSource::count(&source))
             .map(|i| crate::synth::dataset::ObjectSource::name(&source, i))
             .collect();

@@ -4,6 +4,7 @@
 use crate::synth::dataset::{FORMAT, Manifest, ObjectSource, VERSION, generate_all};
 use crate::synth::library::{LibrarySource, SplitArg};
 use crate::synth::noise::NoiseModel;
+use crate::synth::objects::Library;
 use anyhow::Context;
 use indicatif::{ProgressBar, ProgressStyle};
 use std::path::PathBuf;
@@ -15,6 +16,9 @@ pub struct Args {
     /// Library split the objects come from.
     #[arg(long, value_enum, default_value = "seen")]
     pub split: SplitArg,
+    /// Object library (`irregular`: half the objects are random lumps).
+    #[arg(long, value_enum, default_value = "primitives")]
+    pub library: Library,
     /// Number of scenes.
     #[arg(long, default_value_t = 100)]
     pub scenes: usize,
@@ -72,6 +76,7 @@ impl Args {
             format: FORMAT.into(),
             version: VERSION,
             split: self.split.name().into(),
+            library: self.library,
             scenes: self.scenes,
             views: self.views,
             seed: self.seed,
@@ -113,6 +118,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     );
     let started = Instant::now();
     let source = LibrarySource::new(
+        args.library,
         args.split.split(),
         args.objects,
         args.library_seed,

@@ -36,7 +36,7 @@ use crate::geometry::{Isometry3, Point3};
 use crate::synth::collide::SceneCollider;
 use crate::synth::labels::{GRASPS_PER_POINT, ObjectLabels};
 use crate::synth::noise::NoiseModel;
-use crate::synth::objects::ObjectModel;
+use crate::synth::objects::{Library, ObjectModel};
 use crate::synth::render::{
     CameraCap, Intrinsics, LabelledCloud, Raycaster, depth_to_cloud, render_clean, workspace_crop,
 };
@@ -89,6 +89,9 @@ pub struct Manifest {
     pub version: u32,
     /// `seen`, `similar` or `novel`.
     pub split: String,
+    /// The object library (datasets written before it existed are `primitives`).
+    #[serde(default)]
+    pub library: Library,
     /// Number of scenes.
     pub scenes: usize,
     /// Views per scene.
@@ -645,6 +648,7 @@ pub(crate) mod tests {
             format: FORMAT.into(),
             version: VERSION,
             split: "seen".into(),
+            library: Library::Primitives,
             scenes: 2,
             views: 1,
             seed: 5,
@@ -663,6 +667,21 @@ pub(crate) mod tests {
         let dir = std::env::temp_dir().join(format!("occugrasp-{name}-{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&dir);
         dir
+    }
+
+    #[test]
+    fn manifests_without_a_library_are_the_primitives_one() {
+        let manifest = Manifest {
+            library: Library::Irregular,
+            ..toy_manifest()
+        };
+        let mut json = serde_json::to_value(&manifest).unwrap();
+        assert_eq!(json["library"], "irregular");
+        let back: Manifest = serde_json::from_value(json.clone()).unwrap();
+        assert_eq!(back, manifest);
+        json.as_object_mut().unwrap().remove("library");
+        let old: Manifest = serde_json::from_value(json).unwrap();
+        assert_eq!(old.library, Library::Primitives);
     }
 
     #[test]

@@ -7,7 +7,7 @@ use crate::grasp::nms::{NmsConfig, grasp_nms};
 use crate::synth::collide::{EMPTY_SAMPLE_SPACING, SceneCollider};
 use crate::synth::dataset::{Manifest, ObjectSource, generate_scene};
 use crate::synth::labels::{LabelConfig, ObjectLabels, load_or_compute};
-use crate::synth::objects::{ObjectModel, Split, library};
+use crate::synth::objects::{Library, ObjectModel, Split, library};
 use anyhow::Context;
 use rayon::prelude::*;
 use std::path::Path;
@@ -52,7 +52,7 @@ impl std::str::FromStr for SplitArg {
     }
 }
 
-/// The first `count` objects of a split, with labels and model points.
+/// The first `count` objects of a split of a library, with labels and model points.
 pub struct LibrarySource {
     models: Vec<ObjectModel>,
     points: Vec<Vec<Point3>>,
@@ -61,9 +61,15 @@ pub struct LibrarySource {
 
 impl LibrarySource {
     /// Builds the library and computes (or loads from `cache`) every object's labels.
-    pub fn new(split: Split, count: usize, seed: u64, cache: &Path) -> anyhow::Result<Self> {
+    pub fn new(
+        kind: Library,
+        split: Split,
+        count: usize,
+        seed: u64,
+        cache: &Path,
+    ) -> anyhow::Result<Self> {
         anyhow::ensure!(count >= 1, "the library needs at least one object");
-        let models = library(split, count, seed);
+        let models = library(kind, split, count, seed);
         let points = models
             .par_iter()
             .map(|m| m.surface_points(EMPTY_SAMPLE_SPACING))

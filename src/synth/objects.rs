@@ -3,14 +3,20 @@
 //! Every object is an exact parry3d [`SharedShape`]; non-convex objects (mug,
 //! bowl, L-bracket) are `Compound`s of convex parts, so rapier can simulate
 //! the very shape that labels and rendering ray-cast. Objects are generated
-//! from `(split, index, seed)` alone, so `library(split, n, seed)` is a prefix
-//! of `library(split, n + 1, seed)` and never depends on thread timing.
+//! from `(library, split, index, seed)` alone, so `library(.., n, seed)` is a
+//! prefix of `library(.., n + 1, seed)` and never depends on thread timing.
 //!
 //! Splits, as GraspNet's:
 //! - *seen*: the training families at their training size/proportion ranges;
 //! - *similar*: the same families with proportions outside those ranges
 //!   (plates, sticks, discs, slender cones, elongated hulls, thin brackets);
 //! - *novel*: families never used in training (capsule, superquadric, bowl).
+//!
+//! Two libraries ([`Library`]): *primitives*, the first one, nearly all
+//! shapes whose visible side tells the hidden one; and *irregular*, where half
+//! the training objects are clusters of random convex lumps and the novel
+//! split holds dumbbells with unequal random ends, so that a single view
+//! leaves the hidden side uncertain (what local occupancy is meant to infer).
 //!
 //! Sizes: every object has a cross-section a 0.1 m parallel-jaw opening can
 //! close on (some extent below ~0.08 m). Axis-symmetric shapes (cylinder,
@@ -88,6 +94,53 @@ impl std::str::FromStr for Split {
     }
 }
 
+/// Which object library a dataset draws from (stored in its manifest).
+#[derive(
+    Clone,
+    Copy,
+    Debug,
+    Default,
+    PartialEq,
+    Eq,
+    Hash,
+    serde::Serialize,
+    serde::Deserialize,
+    clap::ValueEnum,
+)]
+#[serde(rename_all = "lowercase")]
+pub enum Library {
+    /// The first library: boxes, cylinders, spheres, cones, hulls, mugs and
+    /// brackets; novel capsules, superquadrics and bowls.
+    #[default]
+    Primitives,
+    /// Half the seen and similar objects are clusters of random convex
+    /// lumps; novel adds dumbbells with unequal random ends.
+    Irregular,
+}
+
+impl Library {
+    /// Lower-case name.
+    pub fn name(self) -> &'static str {
+        match self {
+            Library::Primitives => "primitives",
+            Library::Irregular => "irregular",
+        }
+    }
+
+    /// The families `split` draws from in this library, cycled in this order.
+    pub fn families(self, split: Split) -> &'static [Family] {
+        use Family::*;
+        match (self, split) {
+            (Library::Primitives, _) => split.families(),
+            (Library::Irregular, Split::Seen | Split::Similar) => &[
+                Cluster, Box, Cluster, Mug, Cluster, Cylinder, Cluster, LBracket, Cluster,
+                ConvexHull,
+            ],
+            (Library::Irregular, Split::Novel) => &[Dumbbell, Bowl, Dumbbell, Superquadric],
+        }
+    }
+}
+
 /// A procedural object family. `dims` in [`ObjectSpec`] are per family (m):
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -112,6 +165,12 @@ pub enum Family {
     Superquadric,
     /// `[rim_radius, height, wall]`: base disc and 16 outward-leaning wall slabs.
     Bowl,
+    /// `[size_x, size_y, size_z]`: three random convex lumps (hulls of 14
+    /// points on random ellipsoids) inside that box, around a central one.
+    Cluster,
+    /// `[radius_a, radius_b, bar_length, bar_radius]`: two random lumps of
+    /// unequal size joined by a bar along x.
+    Dumbbell,
 }
 
 impl Family {
@@ -128,12 +187,17 @@ impl Family {
             Family::Capsule => "capsule",
             Family::Superquadric => "superquadric",
             Family::Bowl => "bowl",
+            Family::Cluster => "cluster",
+            Family::Dumbbell => "dumbbell",
         }
     }
 
     /// Whether the shape is a compound of several convex parts.
     pub fn is_composite(self) -> bool {
-        matches!(self, Family::Mug | Family::LBracket | Family::Bowl)
+        matches!(
+            self,
+            Family::Mug | Family::LBracket | Family::Bowl | Family::Cluster | Family::Dumbbell
+        )
     }
 }
 
@@ -210,15 +274,18 @@ impl std::fmt::Debug for ObjectModel {
     }
 }
 
-/// The first `count` objects of `split` for `seed` (families cycle in
-/// [`Split::families`] order; object `i` depends only on `(split, i, seed)`).
-pub fn library(split: Split, count: usize, seed: u64) -> Vec<ObjectModel> {
-    (0..count).map(|i| library_object(split, i, seed)).collect()
+/// The first `count` objects of `split` in `library` for `seed` (families
+/// cycle in [`Library::families`] order; object `i` depends only on
+/// `(library, split, i, seed)`).
+pub fn library(library: Library, split: Split, count: usize, seed: u64) -> Vec<ObjectModel> {
+    (0..count)
+        .map(|i| library_object(library, split, i, seed))
+        .collect()
 }
 
-/// Object `index` of `split` for `seed`.
-pub fn library_object(split: Split, index: usize, seed: u64) -> ObjectModel {
-    let families = split.families();
+/// Object `index` of `split` in `library` for `seed`.
+pub fn library_object(library: Library, split: Split, index: usize, seed: u64) -> ObjectModel {
+    let families = library.families(split);
     let family = families[index % families.len()];
     let variant = index / families.len();
     let mut rng = ChaCha8Rng::seed_from_u64(
@@ -290,6 +357,16 @@ fn sample_dims(family: Family, split: Split, variant: usize, rng: &mut ChaCha8Rn
             u(0.5, 1.0),
         ],
         Family::Bowl => vec![u(0.04, 0.06), u(0.03, 0.05), u(0.004, 0.007)],
+        Family::Cluster if !similar => vec![u(0.05, 0.08), u(0.04, 0.07), u(0.04, 0.08)],
+        // Elongated or flat clusters.
+        Family::Cluster if !alt => vec![u(0.11, 0.14), u(0.035, 0.05), u(0.035, 0.05)],
+        Family::Cluster => vec![u(0.07, 0.09), u(0.02, 0.03), u(0.07, 0.09)],
+        Family::Dumbbell => vec![
+            u(0.015, 0.025),
+            u(0.025, 0.035),
+            u(0.04, 0.07),
+            u(0.006, 0.01),
+        ],
     }
 }
 
@@ -297,8 +374,8 @@ fn dims_needed(family: Family) -> usize {
     match family {
         Family::Sphere => 1,
         Family::Cylinder | Family::Cone | Family::Capsule => 2,
-        Family::Box | Family::ConvexHull | Family::Bowl => 3,
-        Family::Mug | Family::LBracket => 4,
+        Family::Box | Family::ConvexHull | Family::Bowl | Family::Cluster => 3,
+        Family::Mug | Family::LBracket | Family::Dumbbell => 4,
         Family::Superquadric => 5,
     }
 }
@@ -337,10 +414,43 @@ fn wall_ring(
         .collect()
 }
 
+/// `count` points on the ellipsoid of semi-axes `semi` (directions uniform
+/// in the unit ball's shell, then scaled), centred at the origin.
+fn ellipsoid_points(rng: &mut ChaCha8Rng, count: usize, semi: [f32; 3]) -> Vec<PVec> {
+    (0..count)
+        .map(|_| {
+            let dir = loop {
+                let v = Vector3::new(
+                    rng.random_range(-1.0..1.0),
+                    rng.random_range(-1.0..1.0),
+                    rng.random_range(-1.0..1.0),
+                );
+                let n = v.norm();
+                if n > 0.1 && n <= 1.0 {
+                    break v / n;
+                }
+            };
+            PVec::new(dir.x * semi[0], dir.y * semi[1], dir.z * semi[2])
+        })
+        .collect()
+}
+
+/// A random convex lump: the hull of 14 points on an ellipsoid of semi-axes
+/// `semi`, at `centre`.
+fn lump(
+    rng: &mut ChaCha8Rng,
+    semi: [f32; 3],
+    centre: PVec,
+    family: Family,
+) -> Result<(Pose, SharedShape), ObjectError> {
+    let hull = checked_hull(&ellipsoid_points(rng, 14, semi), family)?;
+    Ok((Pose::from_parts(centre, Rot3::IDENTITY), hull))
+}
+
 /// Parts of a composite family, before re-centring.
-fn composite_parts(spec: &ObjectSpec) -> Vec<(Pose, SharedShape)> {
+fn composite_parts(spec: &ObjectSpec) -> Result<Vec<(Pose, SharedShape)>, ObjectError> {
     let d = &spec.dims;
-    match spec.family {
+    Ok(match spec.family {
         Family::Mug => {
             let (r, h, wall, reach) = (d[0], d[1], d[2], d[3]);
             let mut parts = vec![(
@@ -389,8 +499,45 @@ fn composite_parts(spec: &ObjectSpec) -> Vec<(Pose, SharedShape)> {
                 ),
             ]
         }
+        Family::Cluster => {
+            let mut rng = ChaCha8Rng::seed_from_u64(spec.seed);
+            let size = [d[0], d[1], d[2]];
+            // A central lump, then two more whose centres keep them inside the box.
+            let central = size.map(|s| s * rng.random_range(0.3..0.4));
+            let mut parts = vec![lump(&mut rng, central, PVec::ZERO, spec.family)?];
+            for _ in 0..2 {
+                let semi = size.map(|s| s * rng.random_range(0.25..0.4));
+                let centre: [f32; 3] = std::array::from_fn(|k| {
+                    rng.random_range(-1.0..1.0) * (size[k] / 2.0 - semi[k])
+                });
+                parts.push(lump(&mut rng, semi, PVec::from(centre), spec.family)?);
+            }
+            parts
+        }
+        Family::Dumbbell => {
+            let (ra, rb, length, bar) = (d[0], d[1], d[2], d[3]);
+            let mut rng = ChaCha8Rng::seed_from_u64(spec.seed);
+            let mut end = |r: f32, x: f32| {
+                let semi = [
+                    r,
+                    r * rng.random_range(0.7..1.0),
+                    r * rng.random_range(0.7..1.0),
+                ];
+                lump(&mut rng, semi, PVec::new(x, 0.0, 0.0), spec.family)
+            };
+            let (a, b) = (end(ra, 0.0)?, end(rb, length)?);
+            // The bar runs between the two centres; parry's cylinders stand on y.
+            let rod = (
+                Pose::from_parts(
+                    PVec::new(length / 2.0, 0.0, 0.0),
+                    Rot3::from_rotation_z(PI / 2.0),
+                ),
+                SharedShape::cylinder(length / 2.0, bar),
+            );
+            vec![a, b, rod]
+        }
         _ => unreachable!("composite_parts is only called for composite families"),
-    }
+    })
 }
 
 /// Points of a convex superquadric surface (exponents e1 along latitude, e2
@@ -454,22 +601,7 @@ impl ObjectModel {
             Family::Capsule => SharedShape::capsule_y(d[1], d[0]),
             Family::ConvexHull => {
                 let mut rng = ChaCha8Rng::seed_from_u64(spec.seed);
-                let pts: Vec<PVec> = (0..24)
-                    .map(|_| {
-                        let dir = loop {
-                            let v = Vector3::new(
-                                rng.random_range(-1.0..1.0),
-                                rng.random_range(-1.0..1.0),
-                                rng.random_range(-1.0..1.0),
-                            );
-                            let n = v.norm();
-                            if n > 0.1 && n <= 1.0 {
-                                break v / n;
-                            }
-                        };
-                        PVec::new(dir.x * d[0], dir.y * d[1], dir.z * d[2])
-                    })
-                    .collect();
+                let pts = ellipsoid_points(&mut rng, 24, [d[0], d[1], d[2]]);
                 let lo = pts.iter().fold(PVec::splat(f32::MAX), |a, p| a.min(*p));
                 let hi = pts.iter().fold(PVec::splat(f32::MIN), |a, p| a.max(*p));
                 let centred: Vec<PVec> = pts.iter().map(|p| *p - (lo + hi) / 2.0).collect();
@@ -478,8 +610,8 @@ impl ObjectModel {
             Family::Superquadric => {
                 checked_hull(&superquadric_points(d[0], d[1], d[2], d[3], d[4]), family)?
             }
-            Family::Mug | Family::Bowl | Family::LBracket => {
-                let parts = composite_parts(&spec);
+            Family::Mug | Family::Bowl | Family::LBracket | Family::Cluster | Family::Dumbbell => {
+                let parts = composite_parts(&spec)?;
                 let aabb = SharedShape::compound(parts.clone()).compute_local_aabb();
                 let centre = (aabb.mins + aabb.maxs) / 2.0;
                 let shifted = parts
@@ -703,14 +835,17 @@ mod tests {
 
     #[test]
     fn library_is_deterministic_prefix_stable_and_split_disjoint() {
-        let a = library(Split::Seen, 9, 7);
-        let b = library(Split::Seen, 12, 7);
+        let a = library(Library::Primitives, Split::Seen, 9, 7);
+        let b = library(Library::Primitives, Split::Seen, 12, 7);
         for (x, y) in a.iter().zip(&b) {
             assert_eq!(x.spec, y.spec);
             assert_eq!(x.id, y.id);
         }
-        assert_ne!(library(Split::Seen, 3, 8)[0].spec, a[0].spec);
-        let novel = library(Split::Novel, 6, 7);
+        assert_ne!(
+            library(Library::Primitives, Split::Seen, 3, 8)[0].spec,
+            a[0].spec
+        );
+        let novel = library(Library::Primitives, Split::Novel, 6, 7);
         for o in &novel {
             assert!(!Split::Seen.families().contains(&o.family), "{}", o.name);
             assert!(o.id >= 2000);
@@ -721,8 +856,9 @@ mod tests {
 
     #[test]
     fn every_object_is_graspable_and_answers_queries() {
-        for split in Split::ALL {
-            for obj in library(split, 14, 3) {
+        let kinds = [Library::Primitives, Library::Irregular];
+        for (kind, split) in kinds.into_iter().flat_map(|k| Split::ALL.map(|s| (k, s))) {
+            for obj in library(kind, split, 14, 3) {
                 let he = obj.half_extents;
                 let min_extent = 2.0 * he.x.min(he.y).min(he.z);
                 assert!(min_extent < 0.09, "{} too big to grasp: {he}", obj.name);
@@ -737,6 +873,12 @@ mod tests {
                 let n = obj
                     .surface_normal_local(&(hit.point + hit.normal * 0.001))
                     .unwrap();
+                // Near the crease between two lumps the nearest surface 1 mm
+                // out can be the other lump's: the probe's normal is checked
+                // on the other families only.
+                if obj.family == Family::Cluster || obj.family == Family::Dumbbell {
+                    continue;
+                }
                 assert!(
                     n.dot(&hit.normal) > 0.7,
                     "{}: {n} vs {}",
@@ -749,9 +891,11 @@ mod tests {
 
     #[test]
     fn surface_samples_lie_on_the_outer_surface() {
-        for obj in library(Split::Seen, 7, 1)
+        for obj in library(Library::Primitives, Split::Seen, 7, 1)
             .into_iter()
-            .chain(library(Split::Novel, 3, 1))
+            .chain(library(Library::Primitives, Split::Novel, 3, 1))
+            .chain(library(Library::Irregular, Split::Similar, 3, 1))
+            .chain(library(Library::Irregular, Split::Novel, 1, 1))
         {
             let samples = obj.surface_samples(0.005, 1);
             assert!(samples.len() > 50, "{}: {}", obj.name, samples.len());
@@ -771,16 +915,49 @@ mod tests {
             );
         }
         // Mugs are hollow: the centre of the cup is empty space.
-        let mug = library(Split::Seen, 3, 1).remove(2);
+        let mug = library(Library::Primitives, Split::Seen, 3, 1).remove(2);
         assert_eq!(mug.family, Family::Mug);
         assert!(!mug.contains_local(&Point3::new(-0.01, 0.01, 0.0)));
     }
 
+    /// The share of `obj`'s surface samples whose point just inside, mirrored
+    /// through the bounding-box centre, is outside the object.
+    fn mirrored_outside_share(obj: &ObjectModel) -> f32 {
+        let samples = obj.surface_samples(0.005, 2);
+        let outside = samples
+            .iter()
+            .filter(|(p, n)| !obj.contains_local(&Point3::from(-(p - n * 1e-3).coords)))
+            .count();
+        outside as f32 / samples.len() as f32
+    }
+
+    #[test]
+    fn irregular_library_is_half_lumpy_and_not_point_symmetric() {
+        let seen = library(Library::Irregular, Split::Seen, 10, 5);
+        let clusters: Vec<_> = seen
+            .iter()
+            .filter(|o| o.family == Family::Cluster)
+            .collect();
+        assert_eq!(clusters.len(), 5);
+        for o in library(Library::Irregular, Split::Novel, 4, 5) {
+            let trained = Library::Irregular.families(Split::Seen);
+            assert!(!trained.contains(&o.family), "{}", o.name);
+        }
+        // A box is its own mirror image; clusters and dumbbells are not.
+        let cuboid = seen.iter().find(|o| o.family == Family::Box).unwrap();
+        assert_eq!(mirrored_outside_share(cuboid), 0.0);
+        let dumbbell = library(Library::Irregular, Split::Novel, 1, 5).remove(0);
+        for o in clusters.into_iter().chain([&dumbbell]) {
+            let share = mirrored_outside_share(o);
+            assert!(share > 0.1, "{}: {share}", o.name);
+        }
+    }
+
     #[test]
     fn hulls_are_consistent() {
-        for obj in library(Split::Novel, 30, 11)
+        for obj in library(Library::Primitives, Split::Novel, 30, 11)
             .into_iter()
-            .chain(library(Split::Seen, 28, 11))
+            .chain(library(Library::Primitives, Split::Seen, 28, 11))
         {
             if let Some(poly) = obj.shape.as_convex_polyhedron() {
                 assert!(obj.contains_local(&Point3::origin()), "{}", obj.name);

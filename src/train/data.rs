@@ -50,7 +50,13 @@ impl SplitData {
     ) -> anyhow::Result<Self> {
         let manifest = read_manifest(dir)?;
         let split = SplitArg::from_str(&manifest.split).map_err(anyhow::Error::msg)?;
-        let source = LibrarySource::new(split.split(), objects, library_seed, cache)?;
+        let source = LibrarySource::new(
+            manifest.library,
+            split.split(),
+            objects,
+            library_seed,
+            cache,
+        )?;
         let names: Vec<String> = (0..source.count()).map(|i| source.name(i)).collect();
         anyhow::ensure!(
             names == manifest.objects,

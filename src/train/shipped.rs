@@ -19,7 +19,7 @@ use crate::model::GraspNet;
 use crate::synth::collide::{EMPTY_SAMPLE_SPACING, SceneCollider};
 use crate::synth::dataset::{CROP_MARGIN, scene_centre};
 use crate::synth::noise::NoiseModel;
-use crate::synth::objects::{Split, library};
+use crate::synth::objects::{Library, Split, library};
 use crate::synth::render::{
     CameraCap, Raycaster, benchmark_intrinsics, depth_to_cloud, render_clean, workspace_crop,
 };
@@ -31,7 +31,7 @@ use crate::synth::scene::{Scene, SceneSpec};
 /// Fails when the file does not load or the model fails on a view.
 pub fn fixed_scene_ap(weights: &Path, views: usize) -> anyhow::Result<f64> {
     let net = GraspNet::load(weights).with_context(|| format!("loading {}", weights.display()))?;
-    let models = library(Split::Seen, 8, 7);
+    let models = library(Library::Primitives, Split::Seen, 8, 7);
     let shapes: Vec<_> = models.iter().map(|m| m.shape.clone()).collect();
     let mut rng = ChaCha8Rng::seed_from_u64(11);
     let scene = Scene::generate(
