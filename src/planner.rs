@@ -424,16 +424,17 @@ fn collision_free(
         offset: -plane.offset,
         clearance: -TABLE_TOLERANCE,
     });
-    collision_filter(&cloud.points, occupancy, table)
+    collision_filter(&cloud.points, occupancy, table, CollisionConfig::default())
 }
 
 /// Accepts the grasps that collide with neither `points`, nor the occupied
 /// voxels of `occupancy` (p ≥ [`OCCUPIED_PROBABILITY`]; None: observed points
-/// only, GSNet's check), nor the `table`. One detector, built once.
+/// only, GSNet's check), nor the `table`, under `config`. One detector, built once.
 pub fn collision_filter(
     points: &[Point3],
     occupancy: Option<&Occupancy>,
     table: Option<TablePlane>,
+    config: CollisionConfig,
 ) -> impl Fn(&Grasp) -> bool + use<> {
     let occupied: Vec<Point3> = occupancy
         .map(|o| {
@@ -445,7 +446,7 @@ pub fn collision_filter(
                 .collect()
         })
         .unwrap_or_default();
-    let detector = CollisionDetector::new(points, &occupied, CollisionConfig::default());
+    let detector = CollisionDetector::new(points, &occupied, config);
     move |grasp| detector.check_with_table(grasp, table.as_ref()).is_none()
 }
 

@@ -6,6 +6,7 @@ use crate::eval::planners::{
     RankedByQuality,
 };
 use crate::eval::run::{SplitResult, evaluate_dataset};
+use crate::grasp::collision::CollisionConfig;
 use crate::model::Readout;
 use crate::synth::dataset::read_manifest;
 use crate::synth::library::{LibrarySource, SplitArg};
@@ -54,6 +55,15 @@ pub struct Args {
     /// widths; the service's default is `planner::DEFAULT_WIDTH_MARGIN`).
     #[arg(long, default_value_t = 0.0)]
     pub width_margin: f32,
+    /// Voxel edge (m) the collision check downsamples its points to (the
+    /// service's check uses the default, GSNet's 0.01).
+    #[arg(long, default_value_t = CollisionConfig::default().voxel_size)]
+    pub collision_voxel_size: f32,
+    /// Points per voxel of a gripper region's volume above which the check
+    /// calls a collision (the default, GSNet's 0.01, is two 1 cm points in
+    /// the whole gripper of an 8 cm grasp).
+    #[arg(long, default_value_t = CollisionConfig::default().collision_threshold)]
+    pub collision_threshold: f32,
     /// Re-score the planner's grasps by their true quality before ranking: the
     /// AP its grasps allow when ranked perfectly (a diagnostic that reads the
     /// scene; set against the plain AP it shows how much the ranking loses).
@@ -110,6 +120,14 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         crate::planner::WIDTH_MARGIN_RANGE.contains(&args.width_margin),
         "--width-margin must lie in {:?} m",
         crate::planner::WIDTH_MARGIN_RANGE
+    );
+    anyhow::ensure!(
+        (0.002..=0.05).contains(&args.collision_voxel_size),
+        "--collision-voxel-size must lie in 0.002..=0.05 m"
+    );
+    anyhow::ensure!(
+        args.collision_threshold > 0.0 && args.collision_threshold.is_finite(),
+        "--collision-threshold must be positive"
     );
     anyhow::ensure!(
         (args.candidates_per_point.is_none() && !args.unweighted_scores)
@@ -172,6 +190,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                     net,
                     seed: args.seed,
                     collision: args.collision_check,
+                    collision_config: CollisionConfig {
+                        voxel_size: args.collision_voxel_size,
+                        collision_threshold: args.collision_threshold,
+                        ..CollisionConfig::default()
+                    },
                     width_margin: args.width_margin,
                     occupancy_input: args.occupancy_input,
                 })

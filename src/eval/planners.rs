@@ -5,7 +5,7 @@
 use crate::eval::view::ViewJudge;
 use crate::geometry::workspace::sample_points;
 use crate::geometry::{Isometry3, Point3, Vector3};
-use crate::grasp::collision::TablePlane;
+use crate::grasp::collision::{CollisionConfig, TablePlane};
 use crate::grasp::views::{
     NUM_ANGLES, NUM_DEPTHS, angle_bin, depth_bin, rotation_from_approach, template_views,
 };
@@ -313,6 +313,8 @@ pub struct ModelPlanner<'a> {
     pub seed: u64,
     /// Collision check before scoring.
     pub collision: CollisionCheck,
+    /// Its parameters (the service's are the defaults).
+    pub collision_config: CollisionConfig,
     /// Added to every grasp's width (m), capped at the gripper's maximum.
     pub width_margin: f32,
     /// The occupancy of its query voxels the full model's grasp features and
@@ -380,7 +382,7 @@ impl GraspSource for ModelPlanner<'_> {
             }
         };
         let table = table_in_camera(&view.table_from_camera);
-        let keep = collision_filter(points, occupancy, Some(table));
+        let keep = collision_filter(points, occupancy, Some(table), self.collision_config);
         inference.grasps.retain(|g| keep(g));
         Ok(inference)
     }

@@ -348,6 +348,32 @@ mod tests {
     }
 
     #[test]
+    fn a_finer_grid_needs_a_matching_threshold_to_see_a_small_intrusion() {
+        // Four points in one finger, all inside one 1 cm voxel (one centroid:
+        // tolerated) but in four 5 mm voxels.
+        let grasp = top_down(Vector3::new(0.0, 0.0, 0.1), 0.08, 0.02);
+        let sliver: Vec<Point3> = (0..4)
+            .map(|k| {
+                let (i, j) = ((k % 2) as f32, (k / 2) as f32);
+                Point3::new(0.0425 + 0.005 * i, 0.0, 0.0925 + 0.005 * j)
+            })
+            .collect();
+        let check = |voxel_size: f32, collision_threshold: f32| {
+            let config = CollisionConfig {
+                voxel_size,
+                collision_threshold,
+                ..CollisionConfig::default()
+            };
+            CollisionDetector::new(&sliver, &[], config).check(&grasp)
+        };
+        assert_eq!(check(0.01, 0.01), None);
+        // 5 mm voxels: four points of 1,152 voxels pass GSNet's 0.01 ...
+        assert_eq!(check(0.005, 0.01), None);
+        // ... and not a threshold of two points.
+        assert_eq!(check(0.005, 0.0015), Some(Rejection::Points));
+    }
+
+    #[test]
     fn one_point_is_below_the_threshold_two_are_not() {
         // Spec §4 worked example: w = 0.08 gives V = 144 voxels, so one
         // downsampled point (1/144 < 0.01) is tolerated and two are not.
