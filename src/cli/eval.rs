@@ -56,13 +56,14 @@ pub struct Args {
     #[arg(long, default_value_t = 0.0)]
     pub width_margin: f32,
     /// Voxel edge (m) the collision check downsamples its points to (the
-    /// service's check uses the default, GSNet's 0.01).
+    /// service's and GSNet's: 0.01).
     #[arg(long, default_value_t = CollisionConfig::default().voxel_size)]
     pub collision_voxel_size: f32,
     /// Points per voxel of a gripper region's volume above which the check
-    /// calls a collision (the default, GSNet's 0.01, is two 1 cm points in
-    /// the whole gripper of an 8 cm grasp).
-    #[arg(long, default_value_t = CollisionConfig::default().collision_threshold)]
+    /// calls a collision: the service's (one 1 cm point for an 8 cm grasp) by
+    /// default; GSNet's is 0.01 (two points), which every served figure before
+    /// session 17 used.
+    #[arg(long, default_value_t = crate::planner::SERVED_COLLISION_THRESHOLD)]
     pub collision_threshold: f32,
     /// Re-score the planner's grasps by their true quality before ranking: the
     /// AP its grasps allow when ranked perfectly (a diagnostic that reads the
@@ -193,7 +194,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                     collision_config: CollisionConfig {
                         voxel_size: args.collision_voxel_size,
                         collision_threshold: args.collision_threshold,
-                        ..CollisionConfig::default()
+                        ..crate::planner::served_collision()
                     },
                     width_margin: args.width_margin,
                     occupancy_input: args.occupancy_input,

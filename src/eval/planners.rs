@@ -313,7 +313,7 @@ pub struct ModelPlanner<'a> {
     pub seed: u64,
     /// Collision check before scoring.
     pub collision: CollisionCheck,
-    /// Its parameters (the service's are the defaults).
+    /// Its parameters (the service's: `planner::served_collision`).
     pub collision_config: CollisionConfig,
     /// Added to every grasp's width (m), capped at the gripper's maximum.
     pub width_margin: f32,

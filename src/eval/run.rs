@@ -204,7 +204,7 @@ mod tests {
             net: &net,
             seed: 0,
             collision: CollisionCheck::None,
-            collision_config: Default::default(),
+            collision_config: crate::planner::served_collision(),
             width_margin: 0.0,
             occupancy_input: OccupancyInput::Predicted,
         };

@@ -34,7 +34,7 @@ pub fn validate(net: &GraspNet, split: &SplitData, views: usize) -> anyhow::Resu
         net,
         seed: 0,
         collision: CollisionCheck::None,
-        collision_config: Default::default(),
+        collision_config: crate::planner::served_collision(),
         width_margin: 0.0,
         occupancy_input: OccupancyInput::Predicted,
     };
