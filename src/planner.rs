@@ -635,6 +635,29 @@ mod tests {
     }
 
     #[test]
+    fn the_served_check_rejects_one_point_in_a_finger_that_gsnets_tolerates() {
+        // A 5 cm grasp's gripper regions hold 108 voxels: one point is
+        // 1/108, above the served 0.005 and below GSNet's 0.01.
+        let one = grasp(0.9, Vector3::new(0.0, 0.0, 0.5), Matrix3::identity());
+        let cloud = vec![Point3::new(-0.01, 0.03, 0.5)];
+        let gsnet = collision_filter(&cloud, None, None, CollisionConfig::default());
+        assert!(gsnet(&one));
+        let planner = Planner::new(Arc::new(FixedGrasps(vec![one]))).with_min_points(1);
+        let input = PlanInput {
+            cloud,
+            labels: None,
+            options: PlanOptions {
+                collision_check: true,
+                width_margin: 0.0,
+                ..PlanOptions::default()
+            },
+        };
+        let plan = planner.plan(&input).unwrap();
+        assert!(plan.grasps.is_empty());
+        assert_eq!(plan.removed.collision, 1);
+    }
+
+    #[test]
     fn the_base_pose_and_pre_grasp_follow_the_transform() {
         let base_from_camera = Isometry3::new(
             Vector3::new(0.5, 0.0, 1.0),
