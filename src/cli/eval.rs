@@ -9,11 +9,10 @@ use crate::eval::run::{SplitResult, evaluate_dataset};
 use crate::grasp::collision::CollisionConfig;
 use crate::model::Readout;
 use crate::synth::dataset::read_manifest;
-use crate::synth::library::{LibrarySource, SplitArg};
+use crate::synth::library::LibrarySource;
 use anyhow::Context;
 use indicatif::{ProgressBar, ProgressStyle};
 use std::path::PathBuf;
-use std::str::FromStr;
 
 /// Which planner to score.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
@@ -154,22 +153,13 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let mut results: Vec<SplitResult> = Vec::new();
     for dir in &args.data {
         let manifest = read_manifest(dir)?;
-        let split = SplitArg::from_str(&manifest.split).map_err(anyhow::Error::msg)?;
-        let source = LibrarySource::new(
-            manifest.library,
-            split.split(),
+        let source = LibrarySource::for_dataset(
+            dir,
+            &manifest,
             args.objects,
             args.library_seed,
             &args.cache,
         )?;
-        let names: Vec<String> = (0..crate::synth::dataset::ObjectSource::count(&source))
-            .map(|i| crate::synth::dataset::ObjectSource::name(&source, i))
-            .collect();
-        anyhow::ensure!(
-            names == manifest.objects,
-            "{}: the dataset was made from another object library (check --objects / --library-seed)",
-            dir.display()
-        );
         let mut planner: Box<dyn GraspSource> = match (args.planner, &args.grasps) {
             (_, Some(root)) => Box::new(GraspFiles {
                 root: root.join(&manifest.split),

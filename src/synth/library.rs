@@ -92,6 +92,29 @@ impl LibrarySource {
     }
 }
 
+impl LibrarySource {
+    /// Rebuilds the library the dataset in `dir` (its `manifest`) was made
+    /// from, checking the object names match (a different `count` or `seed`
+    /// gives other objects).
+    pub fn for_dataset(
+        dir: &Path,
+        manifest: &Manifest,
+        count: usize,
+        seed: u64,
+        cache: &Path,
+    ) -> anyhow::Result<Self> {
+        let split: Split = manifest.split.parse().map_err(anyhow::Error::msg)?;
+        let source = Self::new(manifest.library, split, count, seed, cache)?;
+        let names: Vec<String> = (0..source.count()).map(|i| source.name(i)).collect();
+        anyhow::ensure!(
+            names == manifest.objects,
+            "{}: the dataset was made from another object library (check --objects / --library-seed)",
+            dir.display()
+        );
+        Ok(source)
+    }
+}
+
 impl ObjectSource for LibrarySource {
     fn models(&self) -> &[ObjectModel] {
         &self.models
@@ -173,4 +196,34 @@ pub fn write_preview(
         out.display()
     );
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::synth::dataset::tests::toy_manifest;
+
+    #[test]
+    fn a_dataset_reopens_only_with_the_library_it_was_made_from() {
+        let cache = std::env::temp_dir().join(format!("occugrasp-lib-{}", std::process::id()));
+        let dir = Path::new("data/some-set");
+        let made = LibrarySource::new(Library::Irregular, Split::Seen, 1, 0, &cache).unwrap();
+        let manifest = Manifest {
+            library: Library::Irregular,
+            objects: vec![made.name(0)],
+            ..toy_manifest()
+        };
+        let reopened = LibrarySource::for_dataset(dir, &manifest, 1, 0, &cache).unwrap();
+        assert_eq!(reopened.name(0), made.name(0));
+        // The same names read as the primitives library: refused.
+        let primitives = Manifest {
+            library: Library::Primitives,
+            ..manifest.clone()
+        };
+        let Err(err) = LibrarySource::for_dataset(dir, &primitives, 1, 0, &cache) else {
+            panic!("a primitives reading of an irregular dataset was accepted");
+        };
+        assert!(err.to_string().contains("another object library"), "{err}");
+        let _ = std::fs::remove_dir_all(&cache);
+    }
 }

@@ -119,14 +119,6 @@ pub enum Library {
 }
 
 impl Library {
-    /// Lower-case name.
-    pub fn name(self) -> &'static str {
-        match self {
-            Library::Primitives => "primitives",
-            Library::Irregular => "irregular",
-        }
-    }
-
     /// The families `split` draws from in this library, cycled in this order.
     pub fn families(self, split: Split) -> &'static [Family] {
         use Family::*;
@@ -190,14 +182,6 @@ impl Family {
             Family::Cluster => "cluster",
             Family::Dumbbell => "dumbbell",
         }
-    }
-
-    /// Whether the shape is a compound of several convex parts.
-    pub fn is_composite(self) -> bool {
-        matches!(
-            self,
-            Family::Mug | Family::LBracket | Family::Bowl | Family::Cluster | Family::Dumbbell
-        )
     }
 }
 

@@ -14,7 +14,6 @@
 //! only be assembled once the network has chosen its grasp points.
 
 use std::path::{Path, PathBuf};
-use std::str::FromStr;
 use std::sync::Arc;
 
 use anyhow::Context;
@@ -24,10 +23,8 @@ use rand_chacha::ChaCha8Rng;
 use super::augment::Augmentation;
 use crate::geometry::workspace::sample_indices_with;
 use crate::geometry::{Isometry3, Point3};
-use crate::synth::dataset::{
-    LoadedScene, Manifest, ObjectSource, load_scene, load_view, read_manifest,
-};
-use crate::synth::library::{LibrarySource, SplitArg};
+use crate::synth::dataset::{LoadedScene, Manifest, load_scene, load_view, read_manifest};
+use crate::synth::library::LibrarySource;
 
 /// Fewest valid points a training view must keep after the crop.
 const MIN_POINTS: usize = 100;
@@ -49,20 +46,7 @@ impl SplitData {
         cache: &Path,
     ) -> anyhow::Result<Self> {
         let manifest = read_manifest(dir)?;
-        let split = SplitArg::from_str(&manifest.split).map_err(anyhow::Error::msg)?;
-        let source = LibrarySource::new(
-            manifest.library,
-            split.split(),
-            objects,
-            library_seed,
-            cache,
-        )?;
-        let names: Vec<String> = (0..source.count()).map(|i| source.name(i)).collect();
-        anyhow::ensure!(
-            names == manifest.objects,
-            "{}: made from another object library (check --objects / --library-seed)",
-            dir.display()
-        );
+        let source = LibrarySource::for_dataset(dir, &manifest, objects, library_seed, cache)?;
         Ok(Self {
             dir: dir.to_path_buf(),
             manifest,
