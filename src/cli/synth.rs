@@ -5,6 +5,7 @@ use crate::synth::dataset::{FORMAT, Manifest, ObjectSource, VERSION, generate_al
 use crate::synth::library::{LibrarySource, SplitArg};
 use crate::synth::noise::NoiseModel;
 use crate::synth::objects::Library;
+use crate::synth::render::CameraCap;
 use anyhow::Context;
 use indicatif::{ProgressBar, ProgressStyle};
 use std::path::PathBuf;
@@ -68,6 +69,13 @@ pub struct Args {
     /// Largest missing disc's radius in pixels at 640 pixels of width.
     #[arg(long, default_value_t = NoiseModel::default().patch_radius.1)]
     pub noise_patch_radius: f32,
+    /// Lowest camera elevation above the table plane (degrees; lower hides
+    /// more of each object behind its visible side and its neighbours).
+    #[arg(long, default_value_t = CameraCap::default().elevation.0.to_degrees().round())]
+    pub elevation_min: f32,
+    /// Highest camera elevation above the table plane (degrees).
+    #[arg(long, default_value_t = CameraCap::default().elevation.1.to_degrees().round())]
+    pub elevation_max: f32,
 }
 
 impl Args {
@@ -84,6 +92,18 @@ impl Args {
             objects_per_scene: (self.min_objects, self.max_objects),
             intrinsics: crate::synth::render::benchmark_intrinsics(self.downscale),
             noise: self.noise(),
+            camera: self.camera(),
+        }
+    }
+
+    /// The default camera cap with the `--elevation-*` range.
+    fn camera(&self) -> CameraCap {
+        CameraCap {
+            elevation: (
+                self.elevation_min.to_radians(),
+                self.elevation_max.to_radians(),
+            ),
+            ..CameraCap::default()
         }
     }
 
@@ -115,6 +135,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         args.noise_patch_radius >= NoiseModel::default().patch_radius.0,
         "--noise-patch-radius must be at least {} px",
         NoiseModel::default().patch_radius.0
+    );
+    anyhow::ensure!(
+        (5.0..=90.0).contains(&args.elevation_min)
+            && (args.elevation_min..=90.0).contains(&args.elevation_max),
+        "--elevation-min and --elevation-max must satisfy 5 ≤ min ≤ max ≤ 90 (degrees)"
     );
     let started = Instant::now();
     let source = LibrarySource::new(

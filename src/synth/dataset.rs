@@ -106,6 +106,10 @@ pub struct Manifest {
     pub intrinsics: Intrinsics,
     /// The depth noise model.
     pub noise: NoiseModel,
+    /// Where the cameras are drawn (datasets written before it was stored
+    /// used the default cap).
+    #[serde(default)]
+    pub camera: CameraCap,
 }
 
 /// One object of a stored scene.
@@ -206,7 +210,7 @@ pub fn generate_scene(
     let occupancy_voxels = scene.object_voxels(OCCUPANCY_VOXEL);
     let raycaster = Raycaster::new(&scene);
     let centre = scene_centre(&scene);
-    let cap = CameraCap::default();
+    let cap = manifest.camera;
     let mut views = Vec::with_capacity(manifest.views);
     for _ in 0..manifest.views {
         let table_from_camera = cap.sample(&centre, &mut rng);
@@ -590,6 +594,7 @@ pub fn generate_all(
 #[cfg(test)]
 pub(crate) mod tests {
     use super::*;
+    use crate::geometry::Vector3;
     use crate::synth::collide::EMPTY_SAMPLE_SPACING;
     use crate::synth::objects::{Family, ObjectSpec, Split};
 
@@ -660,6 +665,7 @@ pub(crate) mod tests {
             objects_per_scene: (2, 3),
             intrinsics: crate::synth::render::benchmark_intrinsics(8),
             noise: NoiseModel::default(),
+            camera: CameraCap::default(),
         }
     }
 
@@ -670,9 +676,13 @@ pub(crate) mod tests {
     }
 
     #[test]
-    fn manifests_without_a_library_are_the_primitives_one() {
+    fn manifests_without_a_library_or_camera_read_as_the_defaults() {
         let manifest = Manifest {
             library: Library::Irregular,
+            camera: CameraCap {
+                elevation: (0.3, 0.6),
+                ..CameraCap::default()
+            },
             ..toy_manifest()
         };
         let mut json = serde_json::to_value(&manifest).unwrap();
@@ -680,8 +690,38 @@ pub(crate) mod tests {
         let back: Manifest = serde_json::from_value(json.clone()).unwrap();
         assert_eq!(back, manifest);
         json.as_object_mut().unwrap().remove("library");
+        json.as_object_mut().unwrap().remove("camera");
         let old: Manifest = serde_json::from_value(json).unwrap();
         assert_eq!(old.library, Library::Primitives);
+        assert_eq!(old.camera, CameraCap::default());
+    }
+
+    /// The manifest's cap is the one the views are drawn from: every camera's
+    /// optical axis dips below the horizon by an angle inside its range.
+    #[test]
+    fn views_are_drawn_from_the_manifests_camera_cap() {
+        let source = ToySource::new();
+        for (low, high) in [(15f32, 25f32), (70.0, 85.0)] {
+            let manifest = Manifest {
+                views: 6,
+                camera: CameraCap {
+                    elevation: (low.to_radians(), high.to_radians()),
+                    ..CameraCap::default()
+                },
+                ..toy_manifest()
+            };
+            let record = generate_scene(&source, &manifest, 0).unwrap();
+            for view in &record.views {
+                let axis = view.table_from_camera.rotation * Vector3::z();
+                // The look-at target is jittered in the table plane only, so
+                // the axis's dip is the drawn elevation.
+                let dip = (-axis.z).asin().to_degrees();
+                assert!(
+                    dip >= low - 0.01 && dip <= high + 0.01,
+                    "{dip} outside {low}..{high}"
+                );
+            }
+        }
     }
 
     #[test]

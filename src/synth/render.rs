@@ -33,7 +33,11 @@ pub fn benchmark_intrinsics(downscale: u32) -> Intrinsics {
 }
 
 /// How camera poses are drawn: on a spherical cap above the scene.
-#[derive(Clone, Copy, Debug)]
+///
+/// Stored in a dataset's manifest (datasets written before it was stored read
+/// as the default cap), so a low-elevation set, where more of each object is
+/// hidden, cannot be mixed up with a default one.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct CameraCap {
     /// Elevation range above the table plane (radians).
     pub elevation: (f32, f32),
