@@ -90,9 +90,7 @@ impl LibrarySource {
             labels,
         })
     }
-}
 
-impl LibrarySource {
     /// Rebuilds the library the dataset in `dir` (its `manifest`) was made
     /// from, checking the object names match (a different `count` or `seed`
     /// gives other objects).
