@@ -69,6 +69,12 @@ pub struct Options {
     /// stopped) + the refinement head's output (part of the run's config).
     #[arg(long)]
     pub residual_refinement: bool,
+    /// Full variant: a head corrects each (angle, depth) bin's score and
+    /// width from how its gripper slab lies over the predicted occupancy
+    /// (`model::contact`; part of the run's config). Warm-starting from a
+    /// run without it starts the head at zero, the same model.
+    #[arg(long)]
+    pub contact_features: bool,
     /// Training dataset directories (`occugrasp synth` output).
     #[arg(long, num_args = 1.., default_value = "data/train")]
     pub data: Vec<PathBuf>,

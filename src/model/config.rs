@@ -164,6 +164,13 @@ pub struct Config {
     /// every preset; files written before it existed read as off.
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub residual_refinement: bool,
+    /// Full variant only: the grasp decoder's scores and widths get a
+    /// correction per (angle, depth) bin from how the bin's gripper slab
+    /// lies over the predicted occupancy ([`super::contact`]; not in the
+    /// paper). Off in every preset; files written before it existed read as
+    /// off.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub contact_features: bool,
     /// In-plane angles and depths of the grasp decoder.
     pub num_angles: usize,
     pub num_depths: usize,
@@ -236,6 +243,7 @@ impl Config {
             group_all_at_origin: false,
             live_heads: false,
             residual_refinement: false,
+            contact_features: false,
             num_angles: 12,
             num_depths: 4,
         }
@@ -462,6 +470,10 @@ impl Config {
         anyhow::ensure!(
             !self.residual_refinement || self.variant == Variant::Full,
             "residual_refinement refines the full variant's views; no_occupancy has no refinement"
+        );
+        anyhow::ensure!(
+            !self.contact_features || self.variant == Variant::Full,
+            "contact_features read the predicted occupancy; no_occupancy has none"
         );
         anyhow::ensure!(
             self.cylinder_min < self.cylinder_max && self.cylinder_radius > 0.0,

@@ -11,7 +11,8 @@
 //!   each with
 //!   a hand-written backward and a reference test.
 //! - [`params`]: the named parameter store, dense / batch-norm / conv layers.
-//! - [`backbone`], [`triplane`], [`region`], [`shape`]: the network's parts.
+//! - [`backbone`], [`triplane`], [`region`], [`shape`], [`contact`]: the
+//!   network's parts.
 //! - [`net`]: [`GraspNet`], inference and the two-stage training forward.
 //! - [`config`]: sizes and the `paper` / `cpu` presets (why those sizes: there).
 //! - [`weights`]: safetensors IO; [`flops`]: the FLOP estimate.
@@ -20,6 +21,7 @@
 pub mod backbone;
 pub mod bilinear;
 pub mod config;
+pub mod contact;
 pub mod flops;
 pub mod gather_add;
 pub mod kernels;

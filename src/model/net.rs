@@ -40,6 +40,7 @@ use rand::{Rng, SeedableRng};
 
 use super::backbone::{Backbone, SparseGeometry};
 use super::config::{Config, Variant};
+use super::contact;
 use super::gather_add::gather_add;
 use super::kernels::Activation;
 use super::linear::linear;
@@ -187,6 +188,23 @@ pub struct Stage2 {
     pub rotations: Vec<Matrix3>,
 }
 
+/// What the full variant's occupancy branch hands the grasp decoder.
+struct OccupancyBranch {
+    /// Shape features at the refined rotations `(B·M, C_S + C_Q)`.
+    feature: Tensor,
+    /// Occupancy logits of the query voxels `(Q)`.
+    logits: Tensor,
+    /// Refined view scores `(B·M, V)`.
+    refined_scores: Tensor,
+    /// The refined rotations, `B·M`.
+    rotations: Vec<Matrix3>,
+    /// The occupancy the shape features read (predicted or given), `Q`.
+    probability: Vec<f32>,
+}
+
+/// Hidden width of the contact head (`Config::contact_features`).
+const CONTACT_HIDDEN: usize = 32;
+
 /// The occupancy (1 / 0 per centre) of cloud `b`'s query voxels, given to
 /// [`GraspNet::infer_given_occupancy`] in place of the prediction.
 pub type GivenOccupancy<'a> = &'a dyn Fn(usize, &[Point3]) -> Vec<f32>;
@@ -208,6 +226,7 @@ pub struct GraspNet {
     refine: Option<Mlp>,
     crop: Option<Mlp>,
     grasp: Mlp,
+    contact: Option<Mlp>,
     views: Vec<Vector3>,
     readout: Readout,
 }
@@ -280,6 +299,18 @@ impl GraspNet {
             &[c.head_hidden, grasp_out],
             c.live_heads,
         )?;
+        // Built last, so the other tensors start as they do without it; its
+        // output starts at zero, so a warm start begins at the same model.
+        let contact = if c.contact_features {
+            Some(Mlp::head(
+                &root.pp("contact"),
+                contact::FEATURES,
+                &[CONTACT_HIDDEN, 2],
+                true,
+            )?)
+        } else {
+            None
+        };
         let views = (0..c.num_views)
             .map(|i| fibonacci_view(i, c.num_views))
             .collect();
@@ -299,6 +330,7 @@ impl GraspNet {
             refine,
             crop,
             grasp,
+            contact,
             views,
             readout: Readout::default(),
         })
@@ -523,11 +555,11 @@ impl GraspNet {
         );
         let cfg = &self.config;
         let (a_n, d_n) = (cfg.num_angles, cfg.num_depths);
-        let (feature, occupancy_logits, refined_view_scores, final_rotations) = match cfg.variant {
+        let (feature, branch) = match cfg.variant {
             Variant::NoOccupancy => {
                 let f = self.crop_features(s1, rotations)?;
                 timer.lap("crop");
-                (f, None, None, rotations.to_vec())
+                (f, None)
             }
             Variant::Full => {
                 anyhow::ensure!(
@@ -546,29 +578,76 @@ impl GraspNet {
                     timer,
                 )?;
                 let feature = if cfg.grasp_crop {
-                    let crop = self.crop_features(s1, &full.3)?;
+                    let crop = self.crop_features(s1, &full.rotations)?;
                     timer.lap("crop");
-                    Tensor::cat(&[&full.0, &crop], 1)?
+                    Tensor::cat(&[&full.feature, &crop], 1)?
                 } else {
-                    full.0
+                    full.feature.clone()
                 };
-                (feature, Some(full.1), Some(full.2), full.3)
+                (feature, Some(full))
             }
         };
         let out = self
             .grasp
             .forward(&feature)?
             .reshape((total, 2, a_n, d_n))?;
-        let grasp_scores = out.narrow(1, 0, 1)?.squeeze(1)?;
-        let grasp_widths = out.narrow(1, 1, 1)?.squeeze(1)?;
+        let mut grasp_scores = out.narrow(1, 0, 1)?.squeeze(1)?;
+        let mut grasp_widths = out.narrow(1, 1, 1)?.squeeze(1)?;
         timer.lap("grasp_head");
-        Ok(Stage2 {
-            occupancy_logits,
-            refined_view_scores,
-            grasp_scores,
-            grasp_widths,
-            rotations: final_rotations,
+        if let (Some(head), Some(full)) = (&self.contact, &branch) {
+            let x = self.contact_input(s1, queries, &full.probability, &full.rotations)?;
+            let correction = head.forward(&x)?.reshape((total, a_n, d_n, 2))?;
+            grasp_scores = (grasp_scores + correction.narrow(3, 0, 1)?.squeeze(3)?)?;
+            grasp_widths = (grasp_widths + correction.narrow(3, 1, 1)?.squeeze(3)?)?;
+            timer.lap("contact_head");
+        }
+        Ok(match branch {
+            Some(full) => Stage2 {
+                occupancy_logits: Some(full.logits),
+                refined_view_scores: Some(full.refined_scores),
+                grasp_scores,
+                grasp_widths,
+                rotations: full.rotations,
+            },
+            None => Stage2 {
+                occupancy_logits: None,
+                refined_view_scores: None,
+                grasp_scores,
+                grasp_widths,
+                rotations: rotations.to_vec(),
+            },
         })
+    }
+
+    /// The contact features `(B·M·A·D, contact::FEATURES)` of every grasp
+    /// point's bins at `rotations`, over the query voxels' `probability`.
+    fn contact_input(
+        &self,
+        s1: &Stage1,
+        queries: &[QueryVoxels],
+        probability: &[f32],
+        rotations: &[Matrix3],
+    ) -> anyhow::Result<Tensor> {
+        let cfg = &self.config;
+        let (mut features, mut row_offset, mut seed_offset) = (Vec::new(), 0usize, 0usize);
+        for (q, gp) in queries.iter().zip(&s1.grasp_points) {
+            features.extend(contact::contact_features(
+                q,
+                &probability[row_offset..row_offset + q.len()],
+                gp,
+                &rotations[seed_offset..seed_offset + gp.len()],
+                &self.cylinder(),
+                cfg.num_angles,
+                cfg.num_depths,
+            ));
+            row_offset += q.len();
+            seed_offset += gp.len();
+        }
+        let rows = features.len() / contact::FEATURES;
+        Ok(
+            Tensor::from_vec(features, (rows, contact::FEATURES), &Device::Cpu)?
+                .to_dtype(self.dtype)?,
+        )
     }
 
     /// GSNet's crop feature `(B·M, C_crop)` of the grasp regions at
@@ -708,7 +787,7 @@ impl GraspNet {
         Ok(Tensor::cat(&[&f_shape, &f_keys], 1)?)
     }
 
-    #[allow(clippy::type_complexity, clippy::too_many_arguments)]
+    #[allow(clippy::too_many_arguments)]
     fn occupancy_branch(
         &self,
         clouds: &[&[Point3]],
@@ -718,13 +797,12 @@ impl GraspNet {
         refined_rotations: Option<&[Matrix3]>,
         given_occupancy: Option<&[f32]>,
         timer: &mut StageTimer,
-    ) -> anyhow::Result<(Tensor, Tensor, Tensor, Vec<Matrix3>)> {
+    ) -> anyhow::Result<OccupancyBranch> {
         for (b, q) in queries.iter().enumerate() {
             anyhow::ensure!(!q.is_empty(), "cloud {b} has no query voxel");
         }
         let (f_query, logits, _planes) = self.query_features(clouds, s1, queries, timer)?;
-        let predicted: Vec<f32>;
-        let probability: &[f32] = match given_occupancy {
+        let probability: Vec<f32> = match given_occupancy {
             Some(given) => {
                 anyhow::ensure!(
                     given.len() == logits.dim(0)?,
@@ -732,16 +810,13 @@ impl GraspNet {
                     given.len(),
                     logits.dim(0)?
                 );
-                given
+                given.to_vec()
             }
-            None => {
-                predicted = candle_nn::ops::sigmoid(&logits.detach())?
-                    .to_dtype(DType::F32)?
-                    .to_vec1()?;
-                &predicted
-            }
+            None => candle_nn::ops::sigmoid(&logits.detach())?
+                .to_dtype(DType::F32)?
+                .to_vec1()?,
         };
-        let first = self.shape_features(s1, rotations, queries, probability, &f_query)?;
+        let first = self.shape_features(s1, rotations, queries, &probability, &f_query)?;
         timer.lap("shape_feature");
         let mut refined_scores = self
             .refine
@@ -756,9 +831,15 @@ impl GraspNet {
             None => self.approach_rotations(&refined_scores)?,
         };
         timer.lap("refine_view");
-        let second = self.shape_features(s1, &refined, queries, probability, &f_query)?;
+        let feature = self.shape_features(s1, &refined, queries, &probability, &f_query)?;
         timer.lap("shape_feature_refined");
-        Ok((second, logits, refined_scores, refined))
+        Ok(OccupancyBranch {
+            feature,
+            logits,
+            refined_scores,
+            rotations: refined,
+            probability,
+        })
     }
 
     /// Inference on preprocessed clouds (cropped and sampled): the grasps of

@@ -390,6 +390,52 @@ fn residual_refinement_adds_the_refinement_to_the_first_views() -> anyhow::Resul
 }
 
 #[test]
+fn the_contact_head_starts_at_zero_and_then_corrects_each_bins_score_and_width()
+-> anyhow::Result<()> {
+    let plain = GraspNet::new(tiny_live(Variant::Full), 9)?;
+    let mut net = GraspNet::new(
+        Config {
+            contact_features: true,
+            ..tiny_live(Variant::Full)
+        },
+        9,
+    )?;
+    let cloud = &clouds(1)[0];
+    // The head is built last and outputs zero: the same model as without it.
+    assert_same(
+        &plain.infer(&[cloud], 1)?[0],
+        &net.infer(&[cloud], 1)?[0],
+        0.0,
+    );
+    let stage2 = |n: &GraspNet| -> anyhow::Result<crate::model::Stage2> {
+        let s1 = n.forward_stage1(&[cloud], 4, Mode::Train)?;
+        let rotations = vec![Matrix3::identity(); s1.grasp_points[0].len()];
+        let region = n.local_region(&s1.grasp_points[0], &rotations);
+        n.forward_stage2(&[cloud], &s1, &rotations, &[region], Some(&rotations), None)
+    };
+    // A bias on its output shifts every bin's score and width by that much.
+    net.vars()["contact.1.bias"].set(&Tensor::new(&[0.5f32, -0.25], &Device::Cpu)?)?;
+    let (a, b) = (stage2(&plain)?, stage2(&net)?);
+    let shift = |x: &Tensor, y: &Tensor, by: f64| -> anyhow::Result<f32> {
+        Ok(((y - x)? - by)?.abs()?.max_all()?.to_scalar::<f32>()?)
+    };
+    assert!(shift(&a.grasp_scores, &b.grasp_scores, 0.5)? < 1e-5);
+    assert!(shift(&a.grasp_widths, &b.grasp_widths, -0.25)? < 1e-5);
+    // Its weights read the features: bins differ once they are not zero.
+    let (rows, cols) = net.vars()["contact.1.weight"].as_tensor().dims2()?;
+    let ramp: Vec<f32> = (0..rows * cols).map(|i| (i % 5) as f32 * 0.3).collect();
+    net.vars()["contact.1.weight"].set(&Tensor::from_vec(ramp, (rows, cols), &Device::Cpu)?)?;
+    let spread = stage2(&net)?.grasp_scores.flatten_all()?;
+    let spread = (spread.max(0)? - spread.min(0)?)?.to_scalar::<f32>()?;
+    let before = a.grasp_scores.flatten_all()?;
+    let before = (before.max(0)? - before.min(0)?)?.to_scalar::<f32>()?;
+    assert!(spread > before + 1e-3, "{spread} vs {before}");
+    net.refresh_inference_weights()?;
+    check_full_variant_flag(&net, "contact_features", |c| c.contact_features)?;
+    Ok(())
+}
+
+#[test]
 fn weights_round_trip_and_mismatches_name_the_tensor() -> anyhow::Result<()> {
     let dir = std::env::temp_dir().join(format!("occugrasp-model-test-{}", std::process::id()));
     std::fs::create_dir_all(&dir)?;

@@ -211,6 +211,38 @@ pub fn load(path: &Path) -> anyhow::Result<Checkpoint> {
     })
 }
 
+/// Warm start into a model with parameters `saved` lacks (a config flag that
+/// adds a head): each new parameter keeps its initial value, with fresh
+/// optimizer moments and, where the run keeps one, an average at that value.
+/// Returns their names; the rest must still match (see [`check_params`]).
+pub fn add_new_params(
+    saved: &mut Checkpoint,
+    vars: &BTreeMap<String, Var>,
+) -> anyhow::Result<Vec<String>> {
+    let mut new = Vec::new();
+    for (name, var) in vars {
+        if saved.params.contains_key(name) {
+            continue;
+        }
+        let value = var.as_tensor().detach().to_dtype(DType::F32)?.copy()?;
+        let zeros = vec![0.0f32; value.elem_count()];
+        saved.moments.insert(
+            name.clone(),
+            Moments {
+                m: zeros.clone(),
+                v: zeros,
+                steps: 0,
+            },
+        );
+        if !saved.ema.is_empty() {
+            saved.ema.insert(name.clone(), value.clone());
+        }
+        saved.params.insert(name.clone(), value);
+        new.push(name.clone());
+    }
+    Ok(new)
+}
+
 /// Copies saved values into the model's parameters (see [`check_params`]).
 pub fn restore_params(
     vars: &BTreeMap<String, Var>,

@@ -64,6 +64,7 @@ fn model_config(args: &Options) -> anyhow::Result<Config> {
         group_all_at_origin: args.group_all_at_origin,
         live_heads: args.live_heads,
         residual_refinement: args.residual_refinement,
+        contact_features: args.contact_features,
         ..Config::preset(&args.preset)?.with_variant(variant)
     };
     // Before the (slow) data opening; `GraspNet::new` checks it again.

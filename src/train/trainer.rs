@@ -128,7 +128,7 @@ pub fn train<O: Objective>(
         settings.warm_start.as_ref()
     };
     if let Some(path) = start_from {
-        let saved = checkpoint::load(path)?;
+        let mut saved = checkpoint::load(path)?;
         anyhow::ensure!(
             !own || saved.meta.run == settings.run,
             "{} was written by a run with other settings:\n  saved: {}\n  now:   {}",
@@ -136,6 +136,15 @@ pub fn train<O: Objective>(
             saved.meta.run,
             settings.run
         );
+        if !own {
+            let new = checkpoint::add_new_params(&mut saved, &vars)?;
+            if !new.is_empty() {
+                tracing::info!(
+                    ?new,
+                    "parameters new to this run start from their initial values"
+                );
+            }
+        }
         checkpoint::restore_params(&vars, &saved.params)
             .with_context(|| format!("starting from {}", path.display()))?;
         adam.load_state(saved.moments)?;
@@ -435,6 +444,17 @@ mod tests {
             );
             Self { vars }
         }
+
+        /// The same model with a parameter the loss does not read (a head
+        /// that a config flag adds): its gradient is zero.
+        fn with_extra() -> Self {
+            let mut model = Self::new();
+            model.vars.insert(
+                "extra".into(),
+                Var::from_slice(&[0.7f32], 1, &Device::Cpu).unwrap(),
+            );
+            model
+        }
     }
 
     impl Objective for Linear {
@@ -613,6 +633,72 @@ mod tests {
             ..settings(&base.join("late"), 5)
         };
         assert!(train(&mut Linear::new(), &late, 5, prepare, None, true).is_err());
+        std::fs::remove_dir_all(base).unwrap();
+    }
+
+    #[test]
+    fn a_warm_start_gives_parameters_the_checkpoint_lacks_their_initial_values() {
+        let base =
+            std::env::temp_dir().join(format!("occugrasp-trainer-new-{}", std::process::id()));
+        let (straight_dir, from_dir, warm_dir) =
+            (base.join("straight"), base.join("from"), base.join("warm"));
+        let mut straight = Linear::new();
+        train(
+            &mut straight,
+            &settings(&straight_dir, 9),
+            5,
+            prepare,
+            None,
+            false,
+        )
+        .unwrap();
+        train(
+            &mut Linear::new(),
+            &settings(&from_dir, 5),
+            5,
+            prepare,
+            None,
+            false,
+        )
+        .unwrap();
+        let warm = LoopSettings {
+            run: serde_json::json!({"test": "extra"}),
+            warm_start: Some(from_dir.join("last.safetensors")),
+            ..settings(&warm_dir, 9)
+        };
+        let mut model = Linear::with_extra();
+        let summary = train(&mut model, &warm, 5, prepare, None, true).unwrap();
+        assert_eq!((summary.first_step, summary.last_step), (5, 9));
+        assert_eq!(
+            weights(&model),
+            weights(&straight),
+            "the shared parameter goes on"
+        );
+        let extra = |m: &Linear| m.vars["extra"].as_tensor().to_vec1::<f32>().unwrap();
+        assert_eq!(
+            extra(&model),
+            [0.7],
+            "no gradient, no change from its start"
+        );
+        // The run's own checkpoint now holds it: resuming restores it exactly.
+        let resumed = Linear::with_extra();
+        resumed.vars["extra"]
+            .set(&Tensor::new(&[0.0f32], &Device::Cpu).unwrap())
+            .unwrap();
+        let mut resumed = resumed;
+        let on = LoopSettings {
+            steps: 10,
+            ..warm.clone()
+        };
+        train(&mut resumed, &on, 5, prepare, None, true).unwrap();
+        assert_eq!(extra(&resumed), [0.7]);
+        // Resuming a run is strict: its own checkpoint must hold every parameter.
+        let own = LoopSettings {
+            steps: 7,
+            ..settings(&from_dir, 7)
+        };
+        let err = train(&mut Linear::with_extra(), &own, 5, prepare, None, true).unwrap_err();
+        assert!(format!("{err:#}").contains("extra"), "{err:#}");
         std::fs::remove_dir_all(base).unwrap();
     }
 

@@ -1,0 +1,180 @@
+//! Gripper-against-occupancy features of every (angle, depth) bin.
+//!
+//! Why: the grasp decoder scores 12 angles × 4 depths from one pooled shape
+//! feature, so it must learn the gripper's geometry to tell which bins close
+//! on the object and which put a finger through it. With
+//! `Config::contact_features` the full variant also measures that directly:
+//! for each bin it lays the gripper's closing slab (`|z| ≤ h/2` in the
+//! gripper frame of [`crate::grasp::views::rotation_from_approach`] at the
+//! bin's angle) over the query voxels of the grasp point's cylinder and
+//! reads the occupied fraction of the voxels in each 1 cm band across the
+//! closing axis, once for the voxels before the fingertips (`x < depth`) and
+//! once beyond them. A small head maps each bin's bands to a correction of
+//! its score and width. The fractions count only the voxels that are queries,
+//! so a training sample's random subset of the region reads like the whole.
+
+use crate::geometry::{Matrix3, Point3};
+use crate::grasp::GRASP_HEIGHT;
+
+use super::region::{Cylinder, QueryVoxels};
+use super::sparse::pack_key;
+
+/// Bands across the closing axis, 1 cm each, over `|y| < BANDS / 2` cm (the
+/// widest grasp, 10 cm).
+pub const BANDS: usize = 10;
+const BAND: f32 = 0.01;
+/// Slices along the approach, 1 cm each, from the cylinder's near end; the
+/// bin of depth index `d` (depth `(d + 1)` cm) holds slices `0..=d + 1`
+/// before its fingertips when the cylinder starts 1 cm behind the point.
+const SLICE: f32 = 0.01;
+/// Features per bin: the bands before the fingertips, then beyond them.
+pub const FEATURES: usize = 2 * BANDS;
+
+/// Contact features `(points × angles × depths, FEATURES)` row-major, bins
+/// angle-major as the grasp decoder's. `probability[r]` is the occupancy of
+/// query row `r`; `rotations[i]` (column 0 = approach) is point `i`'s.
+pub fn contact_features(
+    queries: &QueryVoxels,
+    probability: &[f32],
+    points: &[Point3],
+    rotations: &[Matrix3],
+    cylinder: &Cylinder,
+    num_angles: usize,
+    num_depths: usize,
+) -> Vec<f32> {
+    let slices = ((cylinder.max - cylinder.min) / SLICE).round().max(1.0) as usize;
+    let bins = num_angles * num_depths;
+    let mut out = vec![0.0f32; points.len() * bins * FEATURES];
+    // Per angle, slice and band: summed occupancy and voxel count.
+    let cells = num_angles * slices * BANDS;
+    let (mut sum, mut count) = (vec![0.0f32; cells], vec![0u32; cells]);
+    let trig: Vec<(f32, f32)> = (0..num_angles)
+        .map(|a| (a as f32 * std::f32::consts::PI / num_angles as f32).sin_cos())
+        .collect();
+    let half_height = GRASP_HEIGHT / 2.0;
+    for (i, (point, rot)) in points.iter().zip(rotations).enumerate() {
+        sum.fill(0.0);
+        count.fill(0);
+        // The gripper frame of angle θ is the approach frame (a, b, c) turned
+        // by θ about a: y = u cos θ + w sin θ, z = −u sin θ + w cos θ.
+        let frame = crate::grasp::views::rotation_from_approach(&rot.column(0).into_owned(), 0.0);
+        let frame_t = frame.transpose();
+        cylinder.for_each_cell(point, rot, queries.voxel_size, |key| {
+            let Some(&row) = queries.index.get(&pack_key(0, key)) else {
+                return;
+            };
+            let q = frame_t * (queries.centres[row as usize] - point);
+            let slice = (((q.x - cylinder.min) / SLICE) as usize).min(slices - 1);
+            let p = probability[row as usize];
+            for (a, &(s, c)) in trig.iter().enumerate() {
+                if (-q.y * s + q.z * c).abs() > half_height {
+                    continue;
+                }
+                let band = ((q.y * c + q.z * s) / BAND + BANDS as f32 / 2.0).floor();
+                if band < 0.0 || band >= BANDS as f32 {
+                    continue;
+                }
+                let cell = (a * slices + slice) * BANDS + band as usize;
+                sum[cell] += p;
+                count[cell] += 1;
+            }
+        });
+        for a in 0..num_angles {
+            for d in 0..num_depths {
+                // Fingertips at (d + 1) cm: slices whose near face lies before them.
+                let depth = (d + 1) as f32 * 0.01;
+                let inner = (((depth - cylinder.min) / SLICE).round() as usize).min(slices);
+                let row =
+                    &mut out[((i * num_angles + a) * num_depths + d) * FEATURES..][..FEATURES];
+                for band in 0..BANDS {
+                    let fraction = |range: std::ops::Range<usize>| {
+                        let (s, n) = range.fold((0.0, 0u32), |(s, n), slice| {
+                            let cell = (a * slices + slice) * BANDS + band;
+                            (s + sum[cell], n + count[cell])
+                        });
+                        if n == 0 { 0.0 } else { s / n as f32 }
+                    };
+                    row[band] = fraction(0..inner);
+                    row[BANDS + band] = fraction(inner..slices);
+                }
+            }
+        }
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::geometry::Vector3;
+    use crate::grasp::views::rotation_from_approach;
+
+    const CYLINDER: Cylinder = Cylinder {
+        radius: 0.05,
+        min: -0.01,
+        max: 0.04,
+    };
+
+    /// Every voxel of the cylinder, occupied where `occupied(centre)`.
+    fn region(
+        point: &Point3,
+        rot: &Matrix3,
+        occupied: impl Fn(&Point3) -> bool,
+    ) -> (QueryVoxels, Vec<f32>) {
+        let q = QueryVoxels::from_cylinders(&[*point], &[*rot], &CYLINDER, 0.01);
+        let p = q.centres.iter().map(|c| f32::from(occupied(c))).collect();
+        (q, p)
+    }
+
+    #[test]
+    fn a_slab_across_the_closing_axis_fills_the_bands_it_covers_only_at_its_angle() {
+        // Approach straight down; the point on top of a wall that is thin
+        // along the angle-0 closing axis (world x ≈ b) and long across it.
+        let point = Point3::new(0.003, 0.002, 0.001);
+        let rot = rotation_from_approach(&Vector3::new(0.0, 0.0, -1.0), 0.0);
+        let closing = rot.column(1).into_owned();
+        let (q, p) = region(&point, &rot, |c| (c - point).dot(&closing).abs() < 0.015);
+        let f = contact_features(&q, &p, &[point], &[rot], &CYLINDER, 12, 4);
+        assert_eq!(f.len(), 12 * 4 * FEATURES);
+        let bin = |a: usize, d: usize| &f[(a * 4 + d) * FEATURES..][..FEATURES];
+        // Angle 0, deepest: the middle bands are full, the outer ones empty.
+        let deep = bin(0, 3);
+        assert!(deep[4] > 0.9 && deep[5] > 0.9, "{deep:?}");
+        assert!(deep[0] < 0.1 && deep[9] < 0.1, "{deep:?}");
+        // Nothing beyond the deepest fingertips lies in the cylinder's reach.
+        assert!(deep[BANDS..].iter().all(|&v| v == 0.0), "{deep:?}");
+        // A quarter turn: the closing axis runs along the wall, every band full.
+        let across = bin(6, 3);
+        assert!(across[..BANDS].iter().all(|&v| v > 0.9), "{across:?}");
+        // The shallowest bin also sees the wall beyond its fingertips.
+        let shallow = bin(0, 0);
+        assert!(shallow[BANDS + 4] > 0.9, "{shallow:?}");
+    }
+
+    #[test]
+    fn the_fractions_ignore_voxels_that_are_not_queries() {
+        let point = Point3::new(0.0, 0.0, 0.0);
+        let rot = rotation_from_approach(&Vector3::new(0.3, -0.2, -1.0), 0.7);
+        let (full, p) = region(&point, &rot, |c| c.z < 0.0);
+        let every = contact_features(&full, &p, &[point], &[rot], &CYLINDER, 12, 4);
+        // Half the voxels, the same occupancy: the fractions stay near.
+        let kept: Vec<Point3> = full.centres.iter().step_by(2).copied().collect();
+        let half = QueryVoxels::from_centres(&kept, 0.01);
+        let ph: Vec<f32> = half.centres.iter().map(|c| f32::from(c.z < 0.0)).collect();
+        let some = contact_features(&half, &ph, &[point], &[rot], &CYLINDER, 12, 4);
+        let mean = |v: &[f32]| v.iter().sum::<f32>() / v.len() as f32;
+        assert!(mean(&every) > 0.1);
+        assert!((mean(&every) - mean(&some)).abs() < 0.1 * mean(&every));
+        // No occupancy at all reads as zeros.
+        let empty = contact_features(
+            &full,
+            &vec![0.0; full.len()],
+            &[point],
+            &[rot],
+            &CYLINDER,
+            12,
+            4,
+        );
+        assert!(empty.iter().all(|&v| v == 0.0));
+    }
+}
