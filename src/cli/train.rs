@@ -133,6 +133,11 @@ pub struct Options {
     /// Adam learning rate.
     #[arg(long, default_value_t = 1e-3)]
     pub lr: f64,
+    /// `PREFIX=FACTOR`: parameters whose name starts with PREFIX train at
+    /// FACTOR × the lr (e.g. `contact=10` for a head new to a warm start;
+    /// repeatable, first match wins; part of the run's settings).
+    #[arg(long, value_name = "PREFIX=FACTOR", value_parser = parse_lr_scale)]
+    pub lr_scale: Vec<(String, f64)>,
     /// Learning-rate decay per epoch (lr · decay^epoch).
     #[arg(long, default_value_t = 0.95)]
     pub lr_decay: f64,
@@ -181,4 +186,36 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         return Ok(());
     }
     crate::train::session::run(&args)
+}
+
+/// Parses `--lr-scale PREFIX=FACTOR` (a positive, finite factor).
+fn parse_lr_scale(s: &str) -> Result<(String, f64), String> {
+    let (prefix, factor) = s
+        .split_once('=')
+        .ok_or_else(|| format!("`{s}`: expected PREFIX=FACTOR"))?;
+    let factor: f64 = factor.parse().map_err(|e| format!("`{s}`: factor: {e}"))?;
+    if prefix.is_empty() || !(factor.is_finite() && factor > 0.0) {
+        return Err(format!("`{s}`: need a prefix and a positive factor"));
+    }
+    Ok((prefix.to_string(), factor))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::parse_lr_scale;
+
+    #[test]
+    fn lr_scales_parse_as_prefix_and_positive_factor() {
+        assert_eq!(parse_lr_scale("contact=10"), Ok(("contact".into(), 10.0)));
+        for bad in [
+            "contact",
+            "=2",
+            "contact=0",
+            "contact=-1",
+            "contact=x",
+            "contact=inf",
+        ] {
+            assert!(parse_lr_scale(bad).is_err(), "{bad}");
+        }
+    }
 }

@@ -47,6 +47,9 @@ pub struct Adam {
     pub params: AdamParams,
     vars: BTreeMap<String, Var>,
     state: BTreeMap<String, Moments>,
+    /// `(prefix, factor)`: parameters whose name starts with `prefix` step
+    /// at `factor × lr` (the first match; none: `lr`).
+    lr_scales: Vec<(String, f64)>,
 }
 
 impl Adam {
@@ -75,7 +78,22 @@ impl Adam {
             params,
             vars: trained,
             state,
+            lr_scales: Vec::new(),
         })
+    }
+
+    /// Scales the lr of the parameters under each name prefix (e.g. a head
+    /// new to a warm-started run, which starts far from its optimum while
+    /// the rest of the network sits at the decayed lr's).
+    pub fn set_lr_scales(&mut self, scales: &[(String, f64)]) {
+        self.lr_scales = scales.to_vec();
+    }
+
+    fn lr_scale(&self, name: &str) -> f64 {
+        self.lr_scales
+            .iter()
+            .find(|(prefix, _)| name.starts_with(prefix.as_str()))
+            .map_or(1.0, |&(_, factor)| factor)
     }
 
     /// One update from the gradients of a backward pass. Returns how many
@@ -92,13 +110,14 @@ impl Adam {
             let Some(grad) = grads.get(var.as_tensor()) else {
                 continue;
             };
+            let scale = self.lr_scale(name);
             let moments = self.state.get_mut(name).expect("state holds every var");
             let grad = grad.to_dtype(DType::F32)?.flatten_all()?.to_vec1::<f32>()?;
             let mut theta = var.as_tensor().flatten_all()?.to_vec1::<f32>()?;
             moments.steps += 1;
             let correction1 = 1.0 - beta1.powi(moments.steps as i32);
             let correction2 = 1.0 - beta2.powi(moments.steps as i32);
-            let step_size = (lr / correction1) as f32;
+            let step_size = (lr * scale / correction1) as f32;
             let correction2_sqrt = correction2.sqrt() as f32;
             let (b1, b2, eps) = (beta1 as f32, beta2 as f32, eps as f32);
             for (((t, m), v), g) in theta
@@ -197,6 +216,23 @@ mod tests {
             vec![5.0]
         );
         assert_eq!(adam.state()["unused"].steps, 0);
+    }
+
+    #[test]
+    fn a_scaled_prefix_steps_at_its_factor_times_the_lr() {
+        let vars = quadratic_vars();
+        let params = AdamParams {
+            lr: 0.1,
+            ..AdamParams::default()
+        };
+        let mut adam = Adam::new(&vars, params).unwrap();
+        adam.set_lr_scales(&[("x".into(), 7.0), ("w".into(), 2.0), ("w".into(), 9.0)]);
+        adam.step(&loss(&vars).backward().unwrap()).unwrap();
+        let w = vars["w"].as_tensor().to_vec1::<f32>().unwrap();
+        // First match wins: Δ = −2·lr·sign(g).
+        for (got, want) in w.iter().zip([0.8f32, -1.8, 2.8]) {
+            assert!((got - want).abs() < 1e-5, "{got} vs {want}");
+        }
     }
 
     #[test]

@@ -119,6 +119,9 @@ fn run_identity(args: &Options, config: &Config, set: &TrainSet) -> serde_json::
     if args.teacher_occupancy {
         identity["teacher_occupancy"] = serde_json::json!(true);
     }
+    if !args.lr_scale.is_empty() {
+        identity["lr_scales"] = serde_json::json!(args.lr_scale);
+    }
     identity
 }
 
@@ -228,6 +231,7 @@ pub fn run(args: &Options) -> anyhow::Result<()> {
         warm_start: args.warm_start.clone(),
         samples_per_step: args.samples_per_step as usize,
         ema_decay: args.ema_decay,
+        lr_scales: args.lr_scale.clone(),
     };
     let loader_set = set.clone();
     let augment = !args.no_augment;

@@ -78,6 +78,9 @@ pub struct LoopSettings {
     /// Keep a moving average of the weights with this decay (in the
     /// checkpoint; not part of `run`: it never changes the training).
     pub ema_decay: Option<f64>,
+    /// `(name prefix, factor)`: those parameters train at factor × lr
+    /// ([`Adam::set_lr_scales`]; part of `run`).
+    pub lr_scales: Vec<(String, f64)>,
 }
 
 /// What a stretch did.
@@ -118,6 +121,7 @@ pub fn train<O: Objective>(
 ) -> anyhow::Result<Summary> {
     let vars = objective.vars();
     let mut adam = Adam::new(&vars, settings.adam)?;
+    adam.set_lr_scales(&settings.lr_scales);
     let mut rng = loader::step_rng(settings.seed, loader::TRAINER_STREAM);
     let (mut step, mut previous_wall) = (0u64, 0f64);
     let mut saved_ema = BTreeMap::new();
@@ -504,6 +508,7 @@ mod tests {
             warm_start: None,
             samples_per_step: 1,
             ema_decay: Some(0.8),
+            lr_scales: Vec::new(),
         }
     }
 
