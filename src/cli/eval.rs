@@ -74,6 +74,11 @@ pub struct Args {
     /// the scene's truth (`true`: IoU is then 1) or every voxel occupied.
     #[arg(long, value_enum, default_value = "predicted")]
     pub occupancy_input: OccupancyInput,
+    /// Zero the contact head's output layer of `--planner model`
+    /// (`Config::contact_features`): the network without its correction, a
+    /// diagnostic of what the head adds.
+    #[arg(long)]
+    pub zero_contact_head: bool,
     /// Grasps read out per grasp point of `--planner model`, its best (angle,
     /// depth) bins (1: the paper's arg-max; default: the service's read-out,
     /// `Readout::default()`).
@@ -146,7 +151,15 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     };
     let net = match (args.planner, &args.weights) {
         (PlannerArg::Model, Some(path)) => {
-            Some(crate::model::net::GraspNet::load(path)?.with_readout(readout)?)
+            let net = crate::model::net::GraspNet::load(path)?.with_readout(readout)?;
+            Some(if args.zero_contact_head {
+                net.without_contact_correction()?
+            } else {
+                net
+            })
+        }
+        _ if args.zero_contact_head => {
+            anyhow::bail!("--zero-contact-head applies to --planner model --weights FILE only")
         }
         _ => None,
     };

@@ -347,6 +347,26 @@ impl GraspNet {
         Ok(self)
     }
 
+    /// The same network with the contact head's output layer zeroed: what it
+    /// grasps without the head's correction (a diagnostic, `occugrasp eval
+    /// --zero-contact-head`).
+    pub fn without_contact_correction(self) -> anyhow::Result<Self> {
+        let head = self
+            .contact
+            .as_ref()
+            .context("the network has no contact head (contact_features is off)")?;
+        let last = head.layers.len() - 1;
+        for part in ["weight", "bias"] {
+            let name = format!("contact.{last}.{part}");
+            let var = self
+                .vars
+                .get(&name)
+                .with_context(|| format!("no `{name}`"))?;
+            var.set(&var.as_tensor().zeros_like()?)?;
+        }
+        Ok(self)
+    }
+
     /// Grasps [`Self::infer`] returns per grasp point.
     pub fn grasps_per_point(&self) -> usize {
         let bins = self.config.num_angles * self.config.num_depths;

@@ -432,6 +432,18 @@ fn the_contact_head_starts_at_zero_and_then_corrects_each_bins_score_and_width()
     assert!(spread > before + 1e-3, "{spread} vs {before}");
     net.refresh_inference_weights()?;
     check_full_variant_flag(&net, "contact_features", |c| c.contact_features)?;
+    // Zeroing its output layer gives back the network without it (fresh
+    // nets: the training-mode forwards above moved the batch-norm statistics).
+    let trained = GraspNet::new(net.config().clone(), 9)?;
+    let ramp: Vec<f32> = (0..rows * cols).map(|i| (i % 5) as f32 * 0.3).collect();
+    trained.vars()["contact.1.weight"].set(&Tensor::from_vec(ramp, (rows, cols), &Device::Cpu)?)?;
+    let fresh = GraspNet::new(tiny_live(Variant::Full), 9)?;
+    assert_same(
+        &fresh.infer(&[cloud], 1)?[0],
+        &trained.without_contact_correction()?.infer(&[cloud], 1)?[0],
+        0.0,
+    );
+    assert!(fresh.without_contact_correction().is_err());
     Ok(())
 }
 
