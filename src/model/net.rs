@@ -15,6 +15,8 @@
 //!    `residual_refinement`: first view scores + a correction) → shape
 //!    feature at the refined direction → grasp decoder.
 //!    (no_occupancy) crop among grasp points → grasp decoder.
+//!    (full with `contact_features`) + each bin's correction from its
+//!    gripper slab over the occupancy ([`super::contact`]).
 //! 5. read-out ([`Readout`]): each grasp point's best bins of 12 angles ×
 //!    4 depths (the paper: the arg-max only, spec §2.7), scores weighted by
 //!    the point's graspness by default.
