@@ -181,6 +181,9 @@ impl QueryFeatures {
 pub struct Stage2 {
     /// Occupancy logits of the query voxels, clouds concatenated `(Q)` (full only).
     pub occupancy_logits: Option<Tensor>,
+    /// The occupancy the grasp features read: the logits' sigmoid, or the
+    /// given occupancy (full only).
+    pub occupancy: Option<Vec<f32>>,
     /// Refined view scores `(B·M, V)` (full only).
     pub refined_view_scores: Option<Tensor>,
     /// Grasp scores and raw widths (10× metres), `(B·M, A, D)` each.
@@ -626,6 +629,7 @@ impl GraspNet {
         Ok(match branch {
             Some(full) => Stage2 {
                 occupancy_logits: Some(full.logits),
+                occupancy: Some(full.probability),
                 refined_view_scores: Some(full.refined_scores),
                 grasp_scores,
                 grasp_widths,
@@ -633,6 +637,7 @@ impl GraspNet {
             },
             None => Stage2 {
                 occupancy_logits: None,
+                occupancy: None,
                 refined_view_scores: None,
                 grasp_scores,
                 grasp_widths,
@@ -938,15 +943,7 @@ impl GraspNet {
             .to_dtype(DType::F32)?
             .flatten_from(1)?
             .to_vec2::<f32>()?;
-        let probability: Option<Vec<f32>> = match (&s2.occupancy_logits, given_occupancy) {
-            (_, Some(given)) => Some(given),
-            (Some(l), None) => Some(
-                candle_nn::ops::sigmoid(l)?
-                    .to_dtype(DType::F32)?
-                    .to_vec1()?,
-            ),
-            (None, None) => None,
-        };
+        let probability = s2.occupancy;
         let k = self.grasps_per_point();
         let mut bins: Vec<usize> = Vec::with_capacity(scores.first().map_or(0, Vec::len));
         let mut out = Vec::with_capacity(clouds.len());

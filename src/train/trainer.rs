@@ -583,22 +583,13 @@ mod tests {
         std::fs::remove_dir_all(base).unwrap();
     }
 
-    #[test]
-    fn a_warm_start_continues_another_runs_state_under_new_settings() {
-        let base =
-            std::env::temp_dir().join(format!("occugrasp-trainer-warm-{}", std::process::id()));
-        let (straight_dir, from_dir, warm_dir) =
-            (base.join("straight"), base.join("from"), base.join("warm"));
+    /// Under `base`: a run trained straight to step 9 (returned) and another
+    /// stopped at step 5 (its directory returned), to warm-start from.
+    fn straight_and_source(base: &std::path::Path) -> (Linear, PathBuf) {
         let mut straight = Linear::new();
-        train(
-            &mut straight,
-            &settings(&straight_dir, 9),
-            5,
-            prepare,
-            None,
-            false,
-        )
-        .unwrap();
+        let straight_settings = settings(&base.join("straight"), 9);
+        train(&mut straight, &straight_settings, 5, prepare, None, false).unwrap();
+        let from_dir = base.join("from");
         train(
             &mut Linear::new(),
             &settings(&from_dir, 5),
@@ -608,6 +599,15 @@ mod tests {
             false,
         )
         .unwrap();
+        (straight, from_dir)
+    }
+
+    #[test]
+    fn a_warm_start_continues_another_runs_state_under_new_settings() {
+        let base =
+            std::env::temp_dir().join(format!("occugrasp-trainer-warm-{}", std::process::id()));
+        let (straight, from_dir) = straight_and_source(&base);
+        let warm_dir = base.join("warm");
         // Other settings, the other run's checkpoint: it goes on from step 5.
         let warm = LoopSettings {
             run: serde_json::json!({"test": "warm"}),
@@ -645,27 +645,8 @@ mod tests {
     fn a_warm_start_gives_parameters_the_checkpoint_lacks_their_initial_values() {
         let base =
             std::env::temp_dir().join(format!("occugrasp-trainer-new-{}", std::process::id()));
-        let (straight_dir, from_dir, warm_dir) =
-            (base.join("straight"), base.join("from"), base.join("warm"));
-        let mut straight = Linear::new();
-        train(
-            &mut straight,
-            &settings(&straight_dir, 9),
-            5,
-            prepare,
-            None,
-            false,
-        )
-        .unwrap();
-        train(
-            &mut Linear::new(),
-            &settings(&from_dir, 5),
-            5,
-            prepare,
-            None,
-            false,
-        )
-        .unwrap();
+        let (straight, from_dir) = straight_and_source(&base);
+        let warm_dir = base.join("warm");
         let warm = LoopSettings {
             run: serde_json::json!({"test": "extra"}),
             warm_start: Some(from_dir.join("last.safetensors")),
@@ -686,11 +667,10 @@ mod tests {
             "no gradient, no change from its start"
         );
         // The run's own checkpoint now holds it: resuming restores it exactly.
-        let resumed = Linear::with_extra();
+        let mut resumed = Linear::with_extra();
         resumed.vars["extra"]
             .set(&Tensor::new(&[0.0f32], &Device::Cpu).unwrap())
             .unwrap();
-        let mut resumed = resumed;
         let on = LoopSettings {
             steps: 10,
             ..warm.clone()
