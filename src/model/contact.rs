@@ -13,6 +13,8 @@
 //! its score and width. The fractions count only the voxels that are queries,
 //! so a training sample's random subset of the region reads like the whole.
 
+use rayon::prelude::*;
+
 use crate::geometry::{Matrix3, Point3};
 use crate::grasp::GRASP_HEIGHT;
 
@@ -47,59 +49,65 @@ pub fn contact_features(
     let mut out = vec![0.0f32; points.len() * bins * FEATURES];
     // Per angle, slice and band: summed occupancy and voxel count.
     let cells = num_angles * slices * BANDS;
-    let (mut sum, mut count) = (vec![0.0f32; cells], vec![0u32; cells]);
     let trig: Vec<(f32, f32)> = (0..num_angles)
         .map(|a| (a as f32 * std::f32::consts::PI / num_angles as f32).sin_cos())
         .collect();
     let half_height = GRASP_HEIGHT / 2.0;
-    for (i, (point, rot)) in points.iter().zip(rotations).enumerate() {
-        sum.fill(0.0);
-        count.fill(0);
-        // The gripper frame of angle θ is the approach frame (a, b, c) turned
-        // by θ about a: y = u cos θ + w sin θ, z = −u sin θ + w cos θ.
-        let frame = crate::grasp::views::rotation_from_approach(&rot.column(0).into_owned(), 0.0);
-        let frame_t = frame.transpose();
-        cylinder.for_each_cell(point, rot, queries.voxel_size, |key| {
-            let Some(&row) = queries.index.get(&pack_key(0, key)) else {
-                return;
-            };
-            let q = frame_t * (queries.centres[row as usize] - point);
-            let slice = (((q.x - cylinder.min) / SLICE) as usize).min(slices - 1);
-            let p = probability[row as usize];
-            for (a, &(s, c)) in trig.iter().enumerate() {
-                if (-q.y * s + q.z * c).abs() > half_height {
-                    continue;
+    // Points are independent (each fills its own rows), so they run in
+    // parallel, each thread with its own scratch sums.
+    let per_point = out.par_chunks_mut(bins * FEATURES);
+    let inputs = points.par_iter().zip(rotations.par_iter());
+    per_point.zip(inputs).for_each_init(
+        || (vec![0.0f32; cells], vec![0u32; cells]),
+        |(sum, count), (rows, (point, rot))| {
+            sum.fill(0.0);
+            count.fill(0);
+            // The gripper frame of angle θ is the approach frame (a, b, c) turned
+            // by θ about a: y = u cos θ + w sin θ, z = −u sin θ + w cos θ.
+            let frame =
+                crate::grasp::views::rotation_from_approach(&rot.column(0).into_owned(), 0.0);
+            let frame_t = frame.transpose();
+            cylinder.for_each_cell(point, rot, queries.voxel_size, |key| {
+                let Some(&row) = queries.index.get(&pack_key(0, key)) else {
+                    return;
+                };
+                let q = frame_t * (queries.centres[row as usize] - point);
+                let slice = (((q.x - cylinder.min) / SLICE) as usize).min(slices - 1);
+                let p = probability[row as usize];
+                for (a, &(s, c)) in trig.iter().enumerate() {
+                    if (-q.y * s + q.z * c).abs() > half_height {
+                        continue;
+                    }
+                    let band = ((q.y * c + q.z * s) / BAND + BANDS as f32 / 2.0).floor();
+                    if band < 0.0 || band >= BANDS as f32 {
+                        continue;
+                    }
+                    let cell = (a * slices + slice) * BANDS + band as usize;
+                    sum[cell] += p;
+                    count[cell] += 1;
                 }
-                let band = ((q.y * c + q.z * s) / BAND + BANDS as f32 / 2.0).floor();
-                if band < 0.0 || band >= BANDS as f32 {
-                    continue;
+            });
+            for a in 0..num_angles {
+                for d in 0..num_depths {
+                    // Fingertips at (d + 1) cm: slices whose near face lies before them.
+                    let depth = (d + 1) as f32 * 0.01;
+                    let inner = (((depth - cylinder.min) / SLICE).round() as usize).min(slices);
+                    let row = &mut rows[(a * num_depths + d) * FEATURES..][..FEATURES];
+                    for band in 0..BANDS {
+                        let fraction = |range: std::ops::Range<usize>| {
+                            let (s, n) = range.fold((0.0, 0u32), |(s, n), slice| {
+                                let cell = (a * slices + slice) * BANDS + band;
+                                (s + sum[cell], n + count[cell])
+                            });
+                            if n == 0 { 0.0 } else { s / n as f32 }
+                        };
+                        row[band] = fraction(0..inner);
+                        row[BANDS + band] = fraction(inner..slices);
+                    }
                 }
-                let cell = (a * slices + slice) * BANDS + band as usize;
-                sum[cell] += p;
-                count[cell] += 1;
             }
-        });
-        for a in 0..num_angles {
-            for d in 0..num_depths {
-                // Fingertips at (d + 1) cm: slices whose near face lies before them.
-                let depth = (d + 1) as f32 * 0.01;
-                let inner = (((depth - cylinder.min) / SLICE).round() as usize).min(slices);
-                let row =
-                    &mut out[((i * num_angles + a) * num_depths + d) * FEATURES..][..FEATURES];
-                for band in 0..BANDS {
-                    let fraction = |range: std::ops::Range<usize>| {
-                        let (s, n) = range.fold((0.0, 0u32), |(s, n), slice| {
-                            let cell = (a * slices + slice) * BANDS + band;
-                            (s + sum[cell], n + count[cell])
-                        });
-                        if n == 0 { 0.0 } else { s / n as f32 }
-                    };
-                    row[band] = fraction(0..inner);
-                    row[BANDS + band] = fraction(inner..slices);
-                }
-            }
-        }
-    }
+        },
+    );
     out
 }
 
