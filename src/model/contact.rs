@@ -44,37 +44,68 @@ pub fn contact_features(
     num_angles: usize,
     num_depths: usize,
 ) -> Vec<f32> {
-    let slices = ((cylinder.max - cylinder.min) / SLICE).round().max(1.0) as usize;
+    let grid = Grid {
+        queries,
+        probability,
+        cylinder,
+        slices: ((cylinder.max - cylinder.min) / SLICE).round().max(1.0) as usize,
+        trig: (0..num_angles)
+            .map(|a| (a as f32 * std::f32::consts::PI / num_angles as f32).sin_cos())
+            .collect(),
+        num_depths,
+    };
     let bins = num_angles * num_depths;
+    let cells = num_angles * grid.slices * BANDS;
     let mut out = vec![0.0f32; points.len() * bins * FEATURES];
-    // Per angle, slice and band: summed occupancy and voxel count.
-    let cells = num_angles * slices * BANDS;
-    let trig: Vec<(f32, f32)> = (0..num_angles)
-        .map(|a| (a as f32 * std::f32::consts::PI / num_angles as f32).sin_cos())
-        .collect();
-    let half_height = GRASP_HEIGHT / 2.0;
     // Points are independent (each fills its own rows), so they run in
     // parallel, each thread with its own scratch sums.
-    let per_point = out.par_chunks_mut(bins * FEATURES);
     let inputs = points.par_iter().zip(rotations.par_iter());
-    per_point.zip(inputs).for_each_init(
-        || (vec![0.0f32; cells], vec![0u32; cells]),
-        |(sum, count), (rows, (point, rot))| {
-            sum.fill(0.0);
-            count.fill(0);
-            // The gripper frame of angle θ is the approach frame (a, b, c) turned
-            // by θ about a: y = u cos θ + w sin θ, z = −u sin θ + w cos θ.
-            let frame =
-                crate::grasp::views::rotation_from_approach(&rot.column(0).into_owned(), 0.0);
-            let frame_t = frame.transpose();
-            cylinder.for_each_cell(point, rot, queries.voxel_size, |key| {
+    out.par_chunks_mut(bins * FEATURES)
+        .zip(inputs)
+        .for_each_init(
+            || (vec![0.0f32; cells], vec![0u32; cells]),
+            |(sum, count), (rows, (point, rot))| {
+                grid.accumulate(sum, count, point, rot);
+                grid.write_bins(rows, sum, count);
+            },
+        );
+    out
+}
+
+/// What every grasp point's features share: the queries and their
+/// occupancy, and the (angle, slice, band) grid the sums are kept on.
+struct Grid<'a> {
+    queries: &'a QueryVoxels,
+    probability: &'a [f32],
+    cylinder: &'a Cylinder,
+    /// Slices along the approach over the cylinder's length.
+    slices: usize,
+    /// (sin, cos) of each angle.
+    trig: Vec<(f32, f32)>,
+    num_depths: usize,
+}
+
+impl Grid<'_> {
+    /// Sums the occupancy and counts the query voxels of the cylinder at
+    /// `point` per (angle, slice, band) cell, over `sum` and `count`.
+    fn accumulate(&self, sum: &mut [f32], count: &mut [u32], point: &Point3, rot: &Matrix3) {
+        sum.fill(0.0);
+        count.fill(0);
+        let (slices, half_height) = (self.slices, GRASP_HEIGHT / 2.0);
+        // The gripper frame of angle θ is the approach frame (a, b, c) turned
+        // by θ about a: y = u cos θ + w sin θ, z = −u sin θ + w cos θ.
+        let frame = crate::grasp::views::rotation_from_approach(&rot.column(0).into_owned(), 0.0);
+        let frame_t = frame.transpose();
+        let queries = self.queries;
+        self.cylinder
+            .for_each_cell(point, rot, queries.voxel_size, |key| {
                 let Some(&row) = queries.index.get(&pack_key(0, key)) else {
                     return;
                 };
                 let q = frame_t * (queries.centres[row as usize] - point);
-                let slice = (((q.x - cylinder.min) / SLICE) as usize).min(slices - 1);
-                let p = probability[row as usize];
-                for (a, &(s, c)) in trig.iter().enumerate() {
+                let slice = (((q.x - self.cylinder.min) / SLICE) as usize).min(slices - 1);
+                let p = self.probability[row as usize];
+                for (a, &(s, c)) in self.trig.iter().enumerate() {
                     if (-q.y * s + q.z * c).abs() > half_height {
                         continue;
                     }
@@ -87,28 +118,32 @@ pub fn contact_features(
                     count[cell] += 1;
                 }
             });
-            for a in 0..num_angles {
-                for d in 0..num_depths {
-                    // Fingertips at (d + 1) cm: slices whose near face lies before them.
-                    let depth = (d + 1) as f32 * 0.01;
-                    let inner = (((depth - cylinder.min) / SLICE).round() as usize).min(slices);
-                    let row = &mut rows[(a * num_depths + d) * FEATURES..][..FEATURES];
-                    for band in 0..BANDS {
-                        let fraction = |range: std::ops::Range<usize>| {
-                            let (s, n) = range.fold((0.0, 0u32), |(s, n), slice| {
-                                let cell = (a * slices + slice) * BANDS + band;
-                                (s + sum[cell], n + count[cell])
-                            });
-                            if n == 0 { 0.0 } else { s / n as f32 }
-                        };
-                        row[band] = fraction(0..inner);
-                        row[BANDS + band] = fraction(inner..slices);
-                    }
+    }
+
+    /// One point's rows (angle-major bins × FEATURES) from its sums: each
+    /// band's occupied fraction before the bin's fingertips and beyond them.
+    fn write_bins(&self, rows: &mut [f32], sum: &[f32], count: &[u32]) {
+        let slices = self.slices;
+        for a in 0..self.trig.len() {
+            for d in 0..self.num_depths {
+                // Fingertips at (d + 1) cm: slices whose near face lies before them.
+                let depth = (d + 1) as f32 * 0.01;
+                let inner = (((depth - self.cylinder.min) / SLICE).round() as usize).min(slices);
+                let row = &mut rows[(a * self.num_depths + d) * FEATURES..][..FEATURES];
+                for band in 0..BANDS {
+                    let fraction = |range: std::ops::Range<usize>| {
+                        let (s, n) = range.fold((0.0, 0u32), |(s, n), slice| {
+                            let cell = (a * slices + slice) * BANDS + band;
+                            (s + sum[cell], n + count[cell])
+                        });
+                        if n == 0 { 0.0 } else { s / n as f32 }
+                    };
+                    row[band] = fraction(0..inner);
+                    row[BANDS + band] = fraction(inner..slices);
                 }
             }
-        },
-    );
-    out
+        }
+    }
 }
 
 #[cfg(test)]
