@@ -75,6 +75,12 @@ pub struct Options {
     /// run without it starts the head at zero, the same model.
     #[arg(long)]
     pub contact_features: bool,
+    /// With `--contact-features`: a second head corrects each angle's bins
+    /// from its gripper slab's occupancy profile (1 cm cells along the
+    /// approach and across the closing axis; part of the run's config),
+    /// starting at zero like the first.
+    #[arg(long)]
+    pub contact_profile: bool,
     /// Training dataset directories (`occugrasp synth` output).
     #[arg(long, num_args = 1.., default_value = "data/train")]
     pub data: Vec<PathBuf>,

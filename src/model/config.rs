@@ -171,6 +171,13 @@ pub struct Config {
     /// off.
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub contact_features: bool,
+    /// Full variant with `contact_features`: a second head corrects each
+    /// angle's bins from the occupancy profile of its gripper slab, cell by
+    /// 1 cm cell along the approach and across the closing axis
+    /// ([`super::contact`]; not in the paper). Off in every preset; files
+    /// written before it existed read as off.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub contact_profile: bool,
     /// In-plane angles and depths of the grasp decoder.
     pub num_angles: usize,
     pub num_depths: usize,
@@ -244,6 +251,7 @@ impl Config {
             live_heads: false,
             residual_refinement: false,
             contact_features: false,
+            contact_profile: false,
             num_angles: 12,
             num_depths: 4,
         }
@@ -474,6 +482,10 @@ impl Config {
         anyhow::ensure!(
             !self.contact_features || self.variant == Variant::Full,
             "contact_features read the predicted occupancy; no_occupancy has none"
+        );
+        anyhow::ensure!(
+            !self.contact_profile || self.contact_features,
+            "contact_profile reads the grid of contact_features (full variant), which is off"
         );
         anyhow::ensure!(
             self.cylinder_min < self.cylinder_max && self.cylinder_radius > 0.0,

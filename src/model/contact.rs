@@ -12,6 +12,14 @@
 //! once beyond them. A small head maps each bin's bands to a correction of
 //! its score and width. The fractions count only the voxels that are queries,
 //! so a training sample's random subset of the region reads like the whole.
+//!
+//! With `Config::contact_profile` a second head also reads, per angle, the
+//! slab's whole profile: the mean occupancy of each 1 cm (slice, band) cell
+//! and whether the cell holds a query at all. The bands summed over slices
+//! say where the object lies across the closing axis; the profile keeps its
+//! outline along the approach too, so the head can see the surfaces the
+//! fingers close on (how square they meet the closing axis decides the
+//! friction a grasp needs) and the depth at which the object widens.
 
 use rayon::prelude::*;
 
@@ -32,9 +40,28 @@ const SLICE: f32 = 0.01;
 /// Features per bin: the bands before the fingertips, then beyond them.
 pub const FEATURES: usize = 2 * BANDS;
 
-/// Contact features `(points × angles × depths, FEATURES)` row-major, bins
-/// angle-major as the grasp decoder's. `probability[r]` is the occupancy of
-/// query row `r`; `rotations[i]` (column 0 = approach) is point `i`'s.
+/// Slices along the approach over `cylinder`'s length.
+fn slices(cylinder: &Cylinder) -> usize {
+    ((cylinder.max - cylinder.min) / SLICE).round().max(1.0) as usize
+}
+
+/// Profile features per angle: every (slice, band) cell's mean occupancy,
+/// then whether it holds a query (1 / 0), both slice-major.
+pub fn profile_len(cylinder: &Cylinder) -> usize {
+    2 * slices(cylinder) * BANDS
+}
+
+/// The features of every grasp point.
+pub struct ContactFeatures {
+    /// `(points × angles × depths, FEATURES)` row-major, bins angle-major as
+    /// the grasp decoder's.
+    pub bins: Vec<f32>,
+    /// `(points × angles, profile_len)` row-major.
+    pub profile: Vec<f32>,
+}
+
+/// Contact features of every grasp point. `probability[r]` is the occupancy
+/// of query row `r`; `rotations[i]` (column 0 = approach) is point `i`'s.
 pub fn contact_features(
     queries: &QueryVoxels,
     probability: &[f32],
@@ -43,12 +70,12 @@ pub fn contact_features(
     cylinder: &Cylinder,
     num_angles: usize,
     num_depths: usize,
-) -> Vec<f32> {
+) -> ContactFeatures {
     let grid = Grid {
         queries,
         probability,
         cylinder,
-        slices: ((cylinder.max - cylinder.min) / SLICE).round().max(1.0) as usize,
+        slices: slices(cylinder),
         trig: (0..num_angles)
             .map(|a| (a as f32 * std::f32::consts::PI / num_angles as f32).sin_cos())
             .collect(),
@@ -56,19 +83,26 @@ pub fn contact_features(
     };
     let bins = num_angles * num_depths;
     let cells = num_angles * grid.slices * BANDS;
-    let mut out = vec![0.0f32; points.len() * bins * FEATURES];
+    let profile_row = num_angles * profile_len(cylinder);
+    let mut out = ContactFeatures {
+        bins: vec![0.0f32; points.len() * bins * FEATURES],
+        profile: vec![0.0f32; points.len() * profile_row],
+    };
     // Points are independent (each fills its own rows), so they run in
     // parallel, each thread with its own scratch sums.
     let inputs = points.par_iter().zip(rotations.par_iter());
-    out.par_chunks_mut(bins * FEATURES)
-        .zip(inputs)
-        .for_each_init(
-            || (vec![0.0f32; cells], vec![0u32; cells]),
-            |(sum, count), (rows, (point, rot))| {
-                grid.accumulate(sum, count, point, rot);
-                grid.write_bins(rows, sum, count);
-            },
-        );
+    let outputs = out
+        .bins
+        .par_chunks_mut(bins * FEATURES)
+        .zip(out.profile.par_chunks_mut(profile_row));
+    outputs.zip(inputs).for_each_init(
+        || (vec![0.0f32; cells], vec![0u32; cells]),
+        |(sum, count), ((rows, profile), (point, rot))| {
+            grid.accumulate(sum, count, point, rot);
+            grid.write_bins(rows, sum, count);
+            grid.write_profile(profile, sum, count);
+        },
+    );
     out
 }
 
@@ -144,6 +178,19 @@ impl Grid<'_> {
             }
         }
     }
+
+    /// One point's profile rows (angles × profile_len) from its sums.
+    fn write_profile(&self, rows: &mut [f32], sum: &[f32], count: &[u32]) {
+        let cells = self.slices * BANDS;
+        for (a, row) in rows.chunks_exact_mut(2 * cells).enumerate() {
+            let (sum, count) = (&sum[a * cells..][..cells], &count[a * cells..][..cells]);
+            let (mean, present) = row.split_at_mut(cells);
+            for (i, (&s, &n)) in sum.iter().zip(count).enumerate() {
+                mean[i] = if n == 0 { 0.0 } else { s / n as f32 };
+                present[i] = f32::from(n > 0);
+            }
+        }
+    }
 }
 
 #[cfg(test)]
@@ -177,7 +224,7 @@ mod tests {
         let rot = rotation_from_approach(&Vector3::new(0.0, 0.0, -1.0), 0.0);
         let closing = rot.column(1).into_owned();
         let (q, p) = region(&point, &rot, |c| (c - point).dot(&closing).abs() < 0.015);
-        let f = contact_features(&q, &p, &[point], &[rot], &CYLINDER, 12, 4);
+        let f = contact_features(&q, &p, &[point], &[rot], &CYLINDER, 12, 4).bins;
         assert_eq!(f.len(), 12 * 4 * FEATURES);
         let bin = |a: usize, d: usize| &f[(a * 4 + d) * FEATURES..][..FEATURES];
         // Angle 0, deepest: the middle bands are full, the outer ones empty.
@@ -199,12 +246,12 @@ mod tests {
         let point = Point3::new(0.0, 0.0, 0.0);
         let rot = rotation_from_approach(&Vector3::new(0.3, -0.2, -1.0), 0.7);
         let (full, p) = region(&point, &rot, |c| c.z < 0.0);
-        let every = contact_features(&full, &p, &[point], &[rot], &CYLINDER, 12, 4);
+        let every = contact_features(&full, &p, &[point], &[rot], &CYLINDER, 12, 4).bins;
         // Half the voxels, the same occupancy: the fractions stay near.
         let kept: Vec<Point3> = full.centres.iter().step_by(2).copied().collect();
         let half = QueryVoxels::from_centres(&kept, 0.01);
         let ph: Vec<f32> = half.centres.iter().map(|c| f32::from(c.z < 0.0)).collect();
-        let some = contact_features(&half, &ph, &[point], &[rot], &CYLINDER, 12, 4);
+        let some = contact_features(&half, &ph, &[point], &[rot], &CYLINDER, 12, 4).bins;
         let mean = |v: &[f32]| v.iter().sum::<f32>() / v.len() as f32;
         assert!(mean(&every) > 0.1);
         assert!((mean(&every) - mean(&some)).abs() < 0.1 * mean(&every));
@@ -218,6 +265,51 @@ mod tests {
             12,
             4,
         );
-        assert!(empty.iter().all(|&v| v == 0.0));
+        assert!(empty.bins.iter().all(|&v| v == 0.0));
+        // The profile's means read zero too, but it still marks the cells
+        // that hold queries.
+        let cells = profile_len(&CYLINDER) / 2;
+        let (mean, present): (Vec<_>, Vec<_>) = empty
+            .profile
+            .chunks_exact(cells)
+            .enumerate()
+            .partition(|(i, _)| i % 2 == 0);
+        assert!(mean.iter().all(|(_, m)| m.iter().all(|&v| v == 0.0)));
+        assert!(
+            present
+                .iter()
+                .flat_map(|(_, p)| p.iter())
+                .any(|&v| v == 1.0)
+        );
+    }
+
+    #[test]
+    fn the_profile_keeps_the_outline_along_the_approach_that_the_bins_sum_away() {
+        // A stem 1.6 cm thick along the angle-0 closing axis on a 6 cm wide
+        // base from 2 cm below the point on.
+        let point = Point3::new(0.003, 0.002, 0.001);
+        let rot = rotation_from_approach(&Vector3::new(0.2, 0.1, -1.0), 0.3);
+        let (approach, closing) = (rot.column(0).into_owned(), rot.column(1).into_owned());
+        let (q, p) = region(&point, &rot, |c| {
+            let (x, y) = ((c - point).dot(&approach), (c - point).dot(&closing).abs());
+            y < 0.008 || (x > 0.02 && y < 0.03)
+        });
+        let f = contact_features(&q, &p, &[point], &[rot], &CYLINDER, 12, 4);
+        let len = profile_len(&CYLINDER);
+        assert_eq!(len, 2 * 5 * BANDS);
+        assert_eq!(f.profile.len(), 12 * len);
+        let cells = len / 2;
+        let cell = |a: usize, slice: usize, band: usize| {
+            let row = &f.profile[a * len..][..len];
+            (row[slice * BANDS + band], row[cells + slice * BANDS + band])
+        };
+        // Angle 0: band 3 (1–2 cm off the axis) is empty beside the stem and
+        // full in the base; a middle band is full at every slice.
+        let (shallow, present) = cell(0, 1, 3);
+        assert!(present == 1.0 && shallow < 0.1, "{shallow}");
+        assert!(cell(0, 4, 3).0 > 0.9, "{:?}", cell(0, 4, 3));
+        assert!((0..5).all(|slice| cell(0, slice, 5).0 > 0.9));
+        // A quarter turn closes along the stem: band 3 is full at once.
+        assert!(cell(6, 1, 3).0 > 0.9, "{:?}", cell(6, 1, 3));
     }
 }

@@ -16,7 +16,8 @@
 //!    feature at the refined direction → grasp decoder.
 //!    (no_occupancy) crop among grasp points → grasp decoder.
 //!    (full with `contact_features`) + each bin's correction from its
-//!    gripper slab over the occupancy ([`super::contact`]).
+//!    gripper slab over the occupancy ([`super::contact`]); with
+//!    `contact_profile` + each angle's from the slab's profile.
 //! 5. read-out ([`Readout`]): each grasp point's best bins of 12 angles ×
 //!    4 depths (the paper: the arg-max only, spec §2.7), scores weighted by
 //!    the point's graspness by default.
@@ -209,6 +210,8 @@ struct OccupancyBranch {
 
 /// Hidden width of the contact head (`Config::contact_features`).
 const CONTACT_HIDDEN: usize = 32;
+/// Hidden width of the profile head's two layers (`Config::contact_profile`).
+const PROFILE_HIDDEN: usize = 64;
 
 /// The occupancy (1 / 0 per centre) of cloud `b`'s query voxels, given to
 /// [`GraspNet::infer_given_occupancy`] in place of the prediction.
@@ -232,6 +235,7 @@ pub struct GraspNet {
     crop: Option<Mlp>,
     grasp: Mlp,
     contact: Option<Mlp>,
+    contact_profile: Option<Mlp>,
     views: Vec<Vector3>,
     readout: Readout,
 }
@@ -316,6 +320,17 @@ impl GraspNet {
         } else {
             None
         };
+        // Per angle: its profile → (score, width) corrections of its depths.
+        let contact_profile = if c.contact_profile {
+            Some(Mlp::head(
+                &root.pp("contact_profile"),
+                contact::profile_len(&Self::cylinder_of(c)),
+                &[PROFILE_HIDDEN, PROFILE_HIDDEN, 2 * c.num_depths],
+                true,
+            )?)
+        } else {
+            None
+        };
         let views = (0..c.num_views)
             .map(|i| fibonacci_view(i, c.num_views))
             .collect();
@@ -336,6 +351,7 @@ impl GraspNet {
             crop,
             grasp,
             contact,
+            contact_profile,
             views,
             readout: Readout::default(),
         })
@@ -356,18 +372,25 @@ impl GraspNet {
     /// grasps without the head's correction (a diagnostic, `occugrasp eval
     /// --zero-contact-head`).
     pub fn without_contact_correction(self) -> anyhow::Result<Self> {
-        let head = self
-            .contact
-            .as_ref()
-            .context("the network has no contact head (contact_features is off)")?;
-        let last = head.layers.len() - 1;
-        for part in ["weight", "bias"] {
-            let name = format!("contact.{last}.{part}");
-            let var = self
-                .vars
-                .get(&name)
-                .with_context(|| format!("no `{name}`"))?;
-            var.set(&var.as_tensor().zeros_like()?)?;
+        anyhow::ensure!(
+            self.contact.is_some(),
+            "the network has no contact head (contact_features is off)"
+        );
+        let heads = [
+            ("contact", &self.contact),
+            ("contact_profile", &self.contact_profile),
+        ];
+        for (prefix, head) in heads {
+            let Some(head) = head else { continue };
+            let last = head.layers.len() - 1;
+            for part in ["weight", "bias"] {
+                let name = format!("{prefix}.{last}.{part}");
+                let var = self
+                    .vars
+                    .get(&name)
+                    .with_context(|| format!("no `{name}`"))?;
+                var.set(&var.as_tensor().zeros_like()?)?;
+            }
         }
         Ok(self)
     }
@@ -415,10 +438,14 @@ impl GraspNet {
     }
 
     fn cylinder(&self) -> Cylinder {
+        Self::cylinder_of(&self.config)
+    }
+
+    fn cylinder_of(config: &Config) -> Cylinder {
         Cylinder {
-            radius: self.config.cylinder_radius,
-            min: self.config.cylinder_min,
-            max: self.config.cylinder_max,
+            radius: config.cylinder_radius,
+            min: config.cylinder_min,
+            max: config.cylinder_max,
         }
     }
 
@@ -620,8 +647,15 @@ impl GraspNet {
         let mut grasp_widths = out.narrow(1, 1, 1)?.squeeze(1)?;
         timer.lap("grasp_head");
         if let (Some(head), Some(full)) = (&self.contact, &branch) {
-            let x = self.contact_input(s1, queries, &full.probability, &full.rotations)?;
-            let correction = head.forward(&x)?.reshape((total, a_n, d_n, 2))?;
+            let (bins, profile) =
+                self.contact_input(s1, queries, &full.probability, &full.rotations)?;
+            let mut correction = head.forward(&bins)?.reshape((total, a_n, d_n, 2))?;
+            if let Some(profile_head) = &self.contact_profile {
+                let more = profile_head
+                    .forward(&profile)?
+                    .reshape((total, a_n, d_n, 2))?;
+                correction = (correction + more)?;
+            }
             grasp_scores = (grasp_scores + correction.narrow(3, 0, 1)?.squeeze(3)?)?;
             grasp_widths = (grasp_widths + correction.narrow(3, 1, 1)?.squeeze(3)?)?;
             timer.lap("contact_head");
@@ -646,19 +680,21 @@ impl GraspNet {
         })
     }
 
-    /// The contact features `(B·M·A·D, contact::FEATURES)` of every grasp
-    /// point's bins at `rotations`, over the query voxels' `probability`.
+    /// The contact features of every grasp point at `rotations`, over the
+    /// query voxels' `probability`: its bins `(B·M·A·D, contact::FEATURES)`
+    /// and its angles' profiles `(B·M·A, contact::profile_len)`.
     fn contact_input(
         &self,
         s1: &Stage1,
         queries: &[QueryVoxels],
         probability: &[f32],
         rotations: &[Matrix3],
-    ) -> anyhow::Result<Tensor> {
+    ) -> anyhow::Result<(Tensor, Tensor)> {
         let cfg = &self.config;
-        let (mut features, mut row_offset, mut seed_offset) = (Vec::new(), 0usize, 0usize);
+        let (mut bins, mut profile) = (Vec::new(), Vec::new());
+        let (mut row_offset, mut seed_offset) = (0usize, 0usize);
         for (q, gp) in queries.iter().zip(&s1.grasp_points) {
-            features.extend(contact::contact_features(
+            let features = contact::contact_features(
                 q,
                 &probability[row_offset..row_offset + q.len()],
                 gp,
@@ -666,15 +702,21 @@ impl GraspNet {
                 &self.cylinder(),
                 cfg.num_angles,
                 cfg.num_depths,
-            ));
+            );
+            bins.extend(features.bins);
+            profile.extend(features.profile);
             row_offset += q.len();
             seed_offset += gp.len();
         }
-        let rows = features.len() / contact::FEATURES;
-        Ok(
-            Tensor::from_vec(features, (rows, contact::FEATURES), &Device::Cpu)?
-                .to_dtype(self.dtype)?,
-        )
+        let tensor = |values: Vec<f32>, width: usize| -> anyhow::Result<Tensor> {
+            let rows = values.len() / width;
+            Ok(Tensor::from_vec(values, (rows, width), &Device::Cpu)?.to_dtype(self.dtype)?)
+        };
+        let profile_len = contact::profile_len(&self.cylinder());
+        Ok((
+            tensor(bins, contact::FEATURES)?,
+            tensor(profile, profile_len)?,
+        ))
     }
 
     /// GSNet's crop feature `(B·M, C_crop)` of the grasp regions at

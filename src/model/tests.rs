@@ -448,6 +448,71 @@ fn the_contact_head_starts_at_zero_and_then_corrects_each_bins_score_and_width()
 }
 
 #[test]
+fn the_profile_head_starts_at_zero_and_then_corrects_each_angles_depths() -> anyhow::Result<()> {
+    let contact = Config {
+        contact_features: true,
+        ..tiny_live(Variant::Full)
+    };
+    let plain = GraspNet::new(contact.clone(), 9)?;
+    let mut net = GraspNet::new(
+        Config {
+            contact_profile: true,
+            ..contact
+        },
+        9,
+    )?;
+    let cloud = &clouds(1)[0];
+    assert_same(
+        &plain.infer(&[cloud], 1)?[0],
+        &net.infer(&[cloud], 1)?[0],
+        0.0,
+    );
+    let stage2 = |n: &GraspNet| -> anyhow::Result<crate::model::Stage2> {
+        let s1 = n.forward_stage1(&[cloud], 4, Mode::Train)?;
+        let rotations = vec![Matrix3::identity(); s1.grasp_points[0].len()];
+        let region = n.local_region(&s1.grasp_points[0], &rotations);
+        n.forward_stage2(&[cloud], &s1, &rotations, &[region], Some(&rotations), None)
+    };
+    // Its output is (score, width) per depth: a bias on depth 1's score
+    // shifts that depth's scores only, at every angle.
+    let depths = net.config().num_depths;
+    let mut bias = vec![0.0f32; 2 * depths];
+    bias[2] = 0.5;
+    net.vars()["contact_profile.2.bias"].set(&Tensor::new(bias.as_slice(), &Device::Cpu)?)?;
+    let (a, b) = (stage2(&plain)?, stage2(&net)?);
+    let shift = (&b.grasp_scores - &a.grasp_scores)?;
+    for d in 0..depths {
+        let at = shift.narrow(2, d, 1)?.flatten_all()?.to_vec1::<f32>()?;
+        let want = if d == 1 { 0.5 } else { 0.0 };
+        assert!(
+            at.iter().all(|v| (v - want).abs() < 1e-5),
+            "depth {d}: {at:?}"
+        );
+    }
+    let widths = ((&b.grasp_widths - &a.grasp_widths)?.abs()?.max_all()?).to_scalar::<f32>()?;
+    assert!(widths < 1e-5, "{widths}");
+    net.refresh_inference_weights()?;
+    check_full_variant_flag(&net, "contact_profile", |c| c.contact_profile)?;
+    // Without contact_features it has no grid to read.
+    let lone = Config {
+        contact_profile: true,
+        ..tiny_live(Variant::Full)
+    };
+    let err = GraspNet::new(lone, 9).unwrap_err().to_string();
+    assert!(err.contains("contact_features"), "{err}");
+    // Zeroing the correction zeroes both heads.
+    let fresh = GraspNet::new(tiny_live(Variant::Full), 9)?;
+    let trained = GraspNet::new(net.config().clone(), 9)?;
+    trained.vars()["contact_profile.2.bias"].set(&Tensor::new(bias.as_slice(), &Device::Cpu)?)?;
+    assert_same(
+        &fresh.infer(&[cloud], 1)?[0],
+        &trained.without_contact_correction()?.infer(&[cloud], 1)?[0],
+        0.0,
+    );
+    Ok(())
+}
+
+#[test]
 fn weights_round_trip_and_mismatches_name_the_tensor() -> anyhow::Result<()> {
     let dir = std::env::temp_dir().join(format!("occugrasp-model-test-{}", std::process::id()));
     std::fs::create_dir_all(&dir)?;

@@ -65,6 +65,7 @@ fn model_config(args: &Options) -> anyhow::Result<Config> {
         live_heads: args.live_heads,
         residual_refinement: args.residual_refinement,
         contact_features: args.contact_features,
+        contact_profile: args.contact_profile,
         ..Config::preset(&args.preset)?.with_variant(variant)
     };
     // Before the (slow) data opening; `GraspNet::new` checks it again.
