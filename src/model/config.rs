@@ -164,14 +164,16 @@ pub struct Config {
     /// every preset; files written before it existed read as off.
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub residual_refinement: bool,
-    /// Full variant only: the grasp decoder's scores and widths get a
-    /// correction per (angle, depth) bin from how the bin's gripper slab
-    /// lies over the predicted occupancy ([`super::contact`]; not in the
-    /// paper). Off in every preset; files written before it existed read as
-    /// off.
+    /// The grasp decoder's scores and widths get a correction per (angle,
+    /// depth) bin from how the bin's gripper slab lies over the predicted
+    /// occupancy ([`super::contact`]; not in the paper). In the
+    /// `no_occupancy` variant the slab lies over the observed occupancy
+    /// instead (a voxel is occupied where it holds a cloud point): the
+    /// control that tells the features' gain from the occupancy's. Off in
+    /// every preset; files written before it existed read as off.
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub contact_features: bool,
-    /// Full variant with `contact_features`: a second head corrects each
+    /// With `contact_features`: a second head corrects each
     /// angle's bins from the occupancy profile of its gripper slab, cell by
     /// 1 cm cell along the approach and across the closing axis
     /// ([`super::contact`]; not in the paper). Off in every preset; files
@@ -480,12 +482,8 @@ impl Config {
             "residual_refinement refines the full variant's views; no_occupancy has no refinement"
         );
         anyhow::ensure!(
-            !self.contact_features || self.variant == Variant::Full,
-            "contact_features read the predicted occupancy; no_occupancy has none"
-        );
-        anyhow::ensure!(
             !self.contact_profile || self.contact_features,
-            "contact_profile reads the grid of contact_features (full variant), which is off"
+            "contact_profile reads the grid of contact_features, which is off"
         );
         anyhow::ensure!(
             self.cylinder_min < self.cylinder_max && self.cylinder_radius > 0.0,

@@ -437,6 +437,12 @@ impl GraspNet {
         Ok(())
     }
 
+    /// Whether stage 2 reads the query voxels of the local region: the full
+    /// variant's occupancy, or the contact head's observed occupancy.
+    pub fn reads_local_region(&self) -> bool {
+        self.config.variant == Variant::Full || self.contact.is_some()
+    }
+
     fn cylinder(&self) -> Cylinder {
         Self::cylinder_of(&self.config)
     }
@@ -607,6 +613,12 @@ impl GraspNet {
         );
         let cfg = &self.config;
         let (a_n, d_n) = (cfg.num_angles, cfg.num_depths);
+        anyhow::ensure!(
+            !self.reads_local_region() || queries.len() == clouds.len(),
+            "{} query sets for {} clouds",
+            queries.len(),
+            clouds.len()
+        );
         let (feature, branch) = match cfg.variant {
             Variant::NoOccupancy => {
                 let f = self.crop_features(s1, rotations)?;
@@ -614,12 +626,6 @@ impl GraspNet {
                 (f, None)
             }
             Variant::Full => {
-                anyhow::ensure!(
-                    queries.len() == clouds.len(),
-                    "{} query sets for {} clouds",
-                    queries.len(),
-                    clouds.len()
-                );
                 let full = self.occupancy_branch(
                     clouds,
                     s1,
@@ -646,9 +652,21 @@ impl GraspNet {
         let mut grasp_scores = out.narrow(1, 0, 1)?.squeeze(1)?;
         let mut grasp_widths = out.narrow(1, 1, 1)?.squeeze(1)?;
         timer.lap("grasp_head");
-        if let (Some(head), Some(full)) = (&self.contact, &branch) {
+        if let Some(head) = &self.contact {
+            // The full variant's predicted occupancy at its refined
+            // rotations; no_occupancy's observed one at the first rotations.
+            let observed: Vec<f32>;
+            let (probability, contact_rotations) = match &branch {
+                Some(full) => (full.probability.as_slice(), full.rotations.as_slice()),
+                None => {
+                    observed = (clouds.iter().zip(queries))
+                        .flat_map(|(cloud, q)| q.observed(cloud))
+                        .collect();
+                    (observed.as_slice(), rotations)
+                }
+            };
             let (bins, profile) =
-                self.contact_input(s1, queries, &full.probability, &full.rotations)?;
+                self.contact_input(s1, queries, probability, contact_rotations)?;
             let mut correction = head.forward(&bins)?.reshape((total, a_n, d_n, 2))?;
             if let Some(profile_head) = &self.contact_profile {
                 let more = profile_head
@@ -946,17 +964,17 @@ impl GraspNet {
         let mut timer = StageTimer::new();
         let s1 = self.stage1_timed(clouds, seed, Mode::Infer, &mut timer)?;
         let rotations = self.approach_rotations(&s1.view_scores)?;
-        let queries: Vec<QueryVoxels> = match self.config.variant {
-            Variant::Full => s1
-                .grasp_points
+        let queries: Vec<QueryVoxels> = if self.reads_local_region() {
+            s1.grasp_points
                 .iter()
                 .enumerate()
                 .map(|(b, gp)| {
                     let m = gp.len();
                     self.local_region(gp, &rotations[b * m..(b + 1) * m])
                 })
-                .collect(),
-            Variant::NoOccupancy => Vec::new(),
+                .collect()
+        } else {
+            Vec::new()
         };
         timer.lap("local_region");
         let given_occupancy: Option<Vec<f32>> = given.map(|f| {

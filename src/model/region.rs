@@ -139,6 +139,20 @@ impl QueryVoxels {
         self.keys.is_empty()
     }
 
+    /// The observed occupancy of the query voxels: 1 where a voxel holds a
+    /// point of `cloud`, else 0 (what a model without an occupancy head can
+    /// know of the region).
+    pub fn observed(&self, cloud: &[Point3]) -> Vec<f32> {
+        let mut occupied = vec![0.0; self.len()];
+        for p in cloud {
+            let key = voxel_key(p, self.voxel_size);
+            if let Some(&row) = self.index.get(&pack_key(0, key)) {
+                occupied[row as usize] = 1.0;
+            }
+        }
+        occupied
+    }
+
     /// Rows of the query voxels whose centres lie in the cylinder at
     /// (`centre`, `rot`), in key-enumeration order.
     pub fn in_cylinder(&self, centre: &Point3, rot: &Matrix3, cyl: &Cylinder, out: &mut Vec<u32>) {
@@ -247,6 +261,31 @@ pub fn nearest_points(points: &[Point3], queries: &[Point3], reach: f32) -> Vec<
 mod tests {
     use super::*;
     use crate::grasp::views::rotation_from_approach;
+
+    #[test]
+    fn observed_marks_the_query_voxels_that_hold_a_cloud_point() {
+        let centres = [
+            Point3::new(0.005, 0.005, 0.005),
+            Point3::new(0.015, 0.005, 0.005),
+            Point3::new(-0.005, 0.025, 0.005),
+        ];
+        let q = QueryVoxels::from_centres(&centres, 0.01);
+        // Two points in the first voxel, one in the third, one in no query.
+        let cloud = [
+            Point3::new(0.001, 0.009, 0.002),
+            Point3::new(0.009, 0.001, 0.008),
+            Point3::new(-0.009, 0.021, 0.001),
+            Point3::new(0.5, 0.5, 0.5),
+        ];
+        let observed = q.observed(&cloud);
+        let by_centre = |c: &Point3| observed[q.index[&pack_key(0, voxel_key(c, 0.01))] as usize];
+        assert_eq!(observed.len(), 3);
+        assert_eq!(
+            centres.iter().map(by_centre).collect::<Vec<_>>(),
+            [1.0, 0.0, 1.0]
+        );
+        assert!(q.observed(&[]).iter().all(|&v| v == 0.0));
+    }
 
     #[test]
     fn nearest_points_match_brute_force() {

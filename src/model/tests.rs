@@ -431,7 +431,7 @@ fn the_contact_head_starts_at_zero_and_then_corrects_each_bins_score_and_width()
     let before = (before.max(0)? - before.min(0)?)?.to_scalar::<f32>()?;
     assert!(spread > before + 1e-3, "{spread} vs {before}");
     net.refresh_inference_weights()?;
-    check_full_variant_flag(&net, "contact_features", |c| c.contact_features)?;
+    check_model_flag(&net, "contact_features", |c| c.contact_features)?;
     // Zeroing its output layer gives back the network without it (fresh
     // nets: the training-mode forwards above moved the batch-norm statistics).
     let trained = GraspNet::new(net.config().clone(), 9)?;
@@ -444,6 +444,34 @@ fn the_contact_head_starts_at_zero_and_then_corrects_each_bins_score_and_width()
         0.0,
     );
     assert!(fresh.without_contact_correction().is_err());
+    Ok(())
+}
+
+#[test]
+fn without_occupancy_the_contact_heads_read_the_observed_points() -> anyhow::Result<()> {
+    let plain = GraspNet::new(tiny_live(Variant::NoOccupancy), 9)?;
+    let config = Config {
+        contact_features: true,
+        contact_profile: true,
+        ..tiny_live(Variant::NoOccupancy)
+    };
+    let net = GraspNet::new(config, 9)?;
+    assert!(net.reads_local_region() && !plain.reads_local_region());
+    let cloud = &clouds(1)[0];
+    // Zero at the start: the ablation it warm-starts from.
+    let before = net.infer(&[cloud], 1)?;
+    assert_same(&plain.infer(&[cloud], 1)?[0], &before[0], 0.0);
+    assert!(before[0].occupancy.is_none(), "it predicts no occupancy");
+    // Weights that read the features move the scores: the slabs over the
+    // observed points are not empty.
+    let (rows, cols) = net.vars()["contact.1.weight"].as_tensor().dims2()?;
+    let ramp: Vec<f32> = (0..rows * cols).map(|i| (i % 5) as f32 * 0.3).collect();
+    net.vars()["contact.1.weight"].set(&Tensor::from_vec(ramp, (rows, cols), &Device::Cpu)?)?;
+    let after = net.infer(&[cloud], 1)?;
+    let moved = (before[0].grasps.iter().zip(&after[0].grasps))
+        .any(|(a, b)| (a.score - b.score).abs() > 1e-4);
+    assert!(moved, "the contact head left every score as it was");
+    check_model_flag(&net, "contact_profile", |c| c.contact_profile)?;
     Ok(())
 }
 

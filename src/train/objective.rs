@@ -34,7 +34,7 @@ use super::trainer::Objective;
 use crate::geometry::{Matrix3, Point3, Vector3};
 use crate::grasp::MAX_WIDTH;
 use crate::grasp::views::template_views;
-use crate::model::{GraspNet, Mode, QueryVoxels, Stage1, Variant};
+use crate::model::{GraspNet, Mode, QueryVoxels, Stage1};
 use crate::synth::targets::ViewTargets;
 
 /// The paper's query-voxel sample per scene during training.
@@ -234,12 +234,13 @@ impl Objective for GraspObjective {
         let view_target = Tensor::from_vec(st.view, (m, cfg.num_views), &cpu)?;
         let view = smooth_l1(&s1.view_scores, &view_target, 1.0)?.mean_all()?;
 
-        let (queries, occupied) = match cfg.variant {
-            Variant::Full => {
-                let (q, o) = self.sample_queries(sample, &targets, seeds, &st.rotations, rng);
-                (vec![q], o)
-            }
-            Variant::NoOccupancy => (Vec::new(), Vec::new()),
+        // no_occupancy reads the region only for its contact head (observed
+        // occupancy; the targets go unused), on the same sampled voxels.
+        let (queries, occupied) = if self.net.reads_local_region() {
+            let (q, o) = self.sample_queries(sample, &targets, seeds, &st.rotations, rng);
+            (vec![q], o)
+        } else {
+            (Vec::new(), Vec::new())
         };
         let given = self.teacher_occupancy.then_some(occupied.as_slice());
         let s2 = self.net.forward_stage2(
@@ -293,7 +294,7 @@ impl Objective for GraspObjective {
 mod tests {
     use super::*;
     use crate::geometry::Isometry3;
-    use crate::model::Config;
+    use crate::model::{Config, Variant};
     use crate::synth::dataset::{LoadedScene, SceneMeta};
     use crate::synth::labels::{GRASPS_PER_POINT, ObjectLabels};
     use crate::synth::render::look_at;
@@ -433,6 +434,34 @@ mod tests {
         let occupancy = |p: &LossParts| scalar(p.occupancy.as_ref().unwrap());
         assert_eq!(occupancy(&own), occupancy(&taught));
         assert_ne!(scalar(&own.score), scalar(&taught.score));
+    }
+
+    #[test]
+    fn the_ablations_contact_heads_learn_from_the_grasp_terms() {
+        let config = Config {
+            contact_features: true,
+            contact_profile: true,
+            ..Config::tiny().with_variant(Variant::NoOccupancy)
+        };
+        let mut objective = GraspObjective::new(GraspNet::new(config, 3).unwrap(), 500);
+        let sample = cube_sample(Augmentation::identity());
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        let parts = objective.loss(&sample, &mut rng).unwrap();
+        assert!(parts.occupancy.is_none() && parts.view_refined.is_none());
+        let total = parts.total(&LossWeights::default()).unwrap();
+        let grads = total.backward().unwrap();
+        let vars = objective.vars();
+        for name in ["contact.1.weight", "contact_profile.2.weight"] {
+            let grad = grads.get(vars[name].as_tensor()).expect(name);
+            let size = grad
+                .abs()
+                .unwrap()
+                .sum_all()
+                .unwrap()
+                .to_scalar::<f32>()
+                .unwrap();
+            assert!(size > 0.0, "{name}: no gradient");
+        }
     }
 
     #[test]
