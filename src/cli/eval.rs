@@ -74,9 +74,9 @@ pub struct Args {
     /// the scene's truth (`true`: IoU is then 1) or every voxel occupied.
     #[arg(long, value_enum, default_value = "predicted")]
     pub occupancy_input: OccupancyInput,
-    /// Zero the contact head's output layer of `--planner model`
-    /// (`Config::contact_features`): the network without its correction, a
-    /// diagnostic of what the head adds.
+    /// Zero the output layers of the contact heads of `--planner model`
+    /// (`Config::contact_features`, `contact_profile`): the network without
+    /// their correction, a diagnostic of what they add.
     #[arg(long)]
     pub zero_contact_head: bool,
     /// Grasps read out per grasp point of `--planner model`, its best (angle,

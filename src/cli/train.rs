@@ -69,10 +69,11 @@ pub struct Options {
     /// stopped) + the refinement head's output (part of the run's config).
     #[arg(long)]
     pub residual_refinement: bool,
-    /// Full variant: a head corrects each (angle, depth) bin's score and
-    /// width from how its gripper slab lies over the predicted occupancy
-    /// (`model::contact`; part of the run's config). Warm-starting from a
-    /// run without it starts the head at zero, the same model.
+    /// A head corrects each (angle, depth) bin's score and width from how
+    /// its gripper slab lies over the predicted occupancy (`no_occupancy`:
+    /// the observed one, a voxel holding a cloud point; `model::contact`;
+    /// part of the run's config). Warm-starting from a run without it
+    /// starts the head at zero, the same model.
     #[arg(long)]
     pub contact_features: bool,
     /// With `--contact-features`: a second head corrects each angle's bins
