@@ -56,12 +56,14 @@ pub struct ContactFeatures {
     /// `(points × angles × depths, FEATURES)` row-major, bins angle-major as
     /// the grasp decoder's.
     pub bins: Vec<f32>,
-    /// `(points × angles, profile_len)` row-major.
+    /// `(points × angles, profile_len)` row-major; empty unless asked for.
     pub profile: Vec<f32>,
 }
 
-/// Contact features of every grasp point. `probability[r]` is the occupancy
-/// of query row `r`; `rotations[i]` (column 0 = approach) is point `i`'s.
+/// Contact features of every grasp point, with the profiles when
+/// `with_profile`. `probability[r]` is the occupancy of query row `r`;
+/// `rotations[i]` (column 0 = approach) is point `i`'s.
+#[allow(clippy::too_many_arguments)]
 pub fn contact_features(
     queries: &QueryVoxels,
     probability: &[f32],
@@ -70,6 +72,7 @@ pub fn contact_features(
     cylinder: &Cylinder,
     num_angles: usize,
     num_depths: usize,
+    with_profile: bool,
 ) -> ContactFeatures {
     let grid = Grid {
         queries,
@@ -86,7 +89,20 @@ pub fn contact_features(
     let profile_row = num_angles * profile_len(cylinder);
     let mut out = ContactFeatures {
         bins: vec![0.0f32; points.len() * bins * FEATURES],
-        profile: vec![0.0f32; points.len() * profile_row],
+        profile: vec![
+            0.0f32;
+            if with_profile {
+                points.len() * profile_row
+            } else {
+                0
+            }
+        ],
+    };
+    // Each point's profile rows, or an empty slice when none is asked for.
+    let mut profiles: Vec<&mut [f32]> = if with_profile {
+        out.profile.chunks_mut(profile_row).collect()
+    } else {
+        points.iter().map(|_| Default::default()).collect()
     };
     // Points are independent (each fills its own rows), so they run in
     // parallel, each thread with its own scratch sums.
@@ -94,13 +110,15 @@ pub fn contact_features(
     let outputs = out
         .bins
         .par_chunks_mut(bins * FEATURES)
-        .zip(out.profile.par_chunks_mut(profile_row));
+        .zip(profiles.par_iter_mut());
     outputs.zip(inputs).for_each_init(
         || (vec![0.0f32; cells], vec![0u32; cells]),
         |(sum, count), ((rows, profile), (point, rot))| {
             grid.accumulate(sum, count, point, rot);
             grid.write_bins(rows, sum, count);
-            grid.write_profile(profile, sum, count);
+            if with_profile {
+                grid.write_profile(profile, sum, count);
+            }
         },
     );
     out
@@ -224,7 +242,7 @@ mod tests {
         let rot = rotation_from_approach(&Vector3::new(0.0, 0.0, -1.0), 0.0);
         let closing = rot.column(1).into_owned();
         let (q, p) = region(&point, &rot, |c| (c - point).dot(&closing).abs() < 0.015);
-        let f = contact_features(&q, &p, &[point], &[rot], &CYLINDER, 12, 4).bins;
+        let f = contact_features(&q, &p, &[point], &[rot], &CYLINDER, 12, 4, false).bins;
         assert_eq!(f.len(), 12 * 4 * FEATURES);
         let bin = |a: usize, d: usize| &f[(a * 4 + d) * FEATURES..][..FEATURES];
         // Angle 0, deepest: the middle bands are full, the outer ones empty.
@@ -246,12 +264,12 @@ mod tests {
         let point = Point3::new(0.0, 0.0, 0.0);
         let rot = rotation_from_approach(&Vector3::new(0.3, -0.2, -1.0), 0.7);
         let (full, p) = region(&point, &rot, |c| c.z < 0.0);
-        let every = contact_features(&full, &p, &[point], &[rot], &CYLINDER, 12, 4).bins;
+        let every = contact_features(&full, &p, &[point], &[rot], &CYLINDER, 12, 4, false).bins;
         // Half the voxels, the same occupancy: the fractions stay near.
         let kept: Vec<Point3> = full.centres.iter().step_by(2).copied().collect();
         let half = QueryVoxels::from_centres(&kept, 0.01);
         let ph: Vec<f32> = half.centres.iter().map(|c| f32::from(c.z < 0.0)).collect();
-        let some = contact_features(&half, &ph, &[point], &[rot], &CYLINDER, 12, 4).bins;
+        let some = contact_features(&half, &ph, &[point], &[rot], &CYLINDER, 12, 4, false).bins;
         let mean = |v: &[f32]| v.iter().sum::<f32>() / v.len() as f32;
         assert!(mean(&every) > 0.1);
         assert!((mean(&every) - mean(&some)).abs() < 0.1 * mean(&every));
@@ -264,6 +282,7 @@ mod tests {
             &CYLINDER,
             12,
             4,
+            true,
         );
         assert!(empty.bins.iter().all(|&v| v == 0.0));
         // The profile's means read zero too, but it still marks the cells
@@ -294,7 +313,10 @@ mod tests {
             let (x, y) = ((c - point).dot(&approach), (c - point).dot(&closing).abs());
             y < 0.008 || (x > 0.02 && y < 0.03)
         });
-        let f = contact_features(&q, &p, &[point], &[rot], &CYLINDER, 12, 4);
+        let f = contact_features(&q, &p, &[point], &[rot], &CYLINDER, 12, 4, true);
+        // Unasked, the profile is left out and the bins stay the same.
+        let bins_only = contact_features(&q, &p, &[point], &[rot], &CYLINDER, 12, 4, false);
+        assert!(bins_only.profile.is_empty() && bins_only.bins == f.bins);
         let len = profile_len(&CYLINDER);
         assert_eq!(len, 2 * 5 * BANDS);
         assert_eq!(f.profile.len(), 12 * len);

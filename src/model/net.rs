@@ -368,8 +368,8 @@ impl GraspNet {
         Ok(self)
     }
 
-    /// The same network with the contact head's output layer zeroed: what it
-    /// grasps without the head's correction (a diagnostic, `occugrasp eval
+    /// The same network with the contact heads' output layers zeroed: what
+    /// it grasps without their correction (a diagnostic, `occugrasp eval
     /// --zero-contact-head`).
     pub fn without_contact_correction(self) -> anyhow::Result<Self> {
         anyhow::ensure!(
@@ -668,7 +668,7 @@ impl GraspNet {
             let (bins, profile) =
                 self.contact_input(s1, queries, probability, contact_rotations)?;
             let mut correction = head.forward(&bins)?.reshape((total, a_n, d_n, 2))?;
-            if let Some(profile_head) = &self.contact_profile {
+            if let (Some(profile_head), Some(profile)) = (&self.contact_profile, profile) {
                 let more = profile_head
                     .forward(&profile)?
                     .reshape((total, a_n, d_n, 2))?;
@@ -700,15 +700,17 @@ impl GraspNet {
 
     /// The contact features of every grasp point at `rotations`, over the
     /// query voxels' `probability`: its bins `(B·M·A·D, contact::FEATURES)`
-    /// and its angles' profiles `(B·M·A, contact::profile_len)`.
+    /// and, with a profile head, its angles' profiles `(B·M·A,
+    /// contact::profile_len)`.
     fn contact_input(
         &self,
         s1: &Stage1,
         queries: &[QueryVoxels],
         probability: &[f32],
         rotations: &[Matrix3],
-    ) -> anyhow::Result<(Tensor, Tensor)> {
+    ) -> anyhow::Result<(Tensor, Option<Tensor>)> {
         let cfg = &self.config;
+        let with_profile = self.contact_profile.is_some();
         let (mut bins, mut profile) = (Vec::new(), Vec::new());
         let (mut row_offset, mut seed_offset) = (0usize, 0usize);
         for (q, gp) in queries.iter().zip(&s1.grasp_points) {
@@ -720,6 +722,7 @@ impl GraspNet {
                 &self.cylinder(),
                 cfg.num_angles,
                 cfg.num_depths,
+                with_profile,
             );
             bins.extend(features.bins);
             profile.extend(features.profile);
@@ -731,10 +734,10 @@ impl GraspNet {
             Ok(Tensor::from_vec(values, (rows, width), &Device::Cpu)?.to_dtype(self.dtype)?)
         };
         let profile_len = contact::profile_len(&self.cylinder());
-        Ok((
-            tensor(bins, contact::FEATURES)?,
-            tensor(profile, profile_len)?,
-        ))
+        let profile = with_profile
+            .then(|| tensor(profile, profile_len))
+            .transpose()?;
+        Ok((tensor(bins, contact::FEATURES)?, profile))
     }
 
     /// GSNet's crop feature `(B·M, C_crop)` of the grasp regions at

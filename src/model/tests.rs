@@ -313,6 +313,19 @@ fn check_model_flag(net: &GraspNet, name: &str, flag: fn(&Config) -> bool) -> an
 }
 
 /// The tiny preset with live heads and, for the full variant, residual refinement.
+/// Both training-mode stages on `cloud`, every grasp point at the identity
+/// rotation (refined to it as well).
+fn stage2_at_identity(
+    net: &GraspNet,
+    cloud: &[Point3],
+) -> anyhow::Result<(crate::model::Stage1, crate::model::Stage2)> {
+    let s1 = net.forward_stage1(&[cloud], 4, Mode::Train)?;
+    let rotations = vec![Matrix3::identity(); s1.grasp_points[0].len()];
+    let region = net.local_region(&s1.grasp_points[0], &rotations);
+    let s2 = net.forward_stage2(&[cloud], &s1, &rotations, &[region], Some(&rotations), None)?;
+    Ok((s1, s2))
+}
+
 fn tiny_live(variant: Variant) -> Config {
     Config {
         live_heads: true,
@@ -376,11 +389,7 @@ fn residual_refinement_adds_the_refinement_to_the_first_views() -> anyhow::Resul
     net.vars()["view.out.bias"].set(&Tensor::new(ramp.as_slice(), &Device::Cpu)?)?;
     net.vars()["refine.1.bias"].set(&Tensor::full(0.25f32, n_views, &Device::Cpu)?)?;
     let cloud = &clouds(1)[0];
-    let s1 = net.forward_stage1(&[cloud], 4, Mode::Train)?;
-    let m = s1.grasp_points[0].len();
-    let rotations = vec![Matrix3::identity(); m];
-    let region = net.local_region(&s1.grasp_points[0], &rotations);
-    let s2 = net.forward_stage2(&[cloud], &s1, &rotations, &[region], Some(&rotations), None)?;
+    let (s1, s2) = stage2_at_identity(&net, cloud)?;
     let refined = s2.refined_view_scores.expect("full variant");
     let diff = ((refined - (&s1.view_scores + 0.25)?)?.abs()?)
         .max_all()?
@@ -407,15 +416,12 @@ fn the_contact_head_starts_at_zero_and_then_corrects_each_bins_score_and_width()
         &net.infer(&[cloud], 1)?[0],
         0.0,
     );
-    let stage2 = |n: &GraspNet| -> anyhow::Result<crate::model::Stage2> {
-        let s1 = n.forward_stage1(&[cloud], 4, Mode::Train)?;
-        let rotations = vec![Matrix3::identity(); s1.grasp_points[0].len()];
-        let region = n.local_region(&s1.grasp_points[0], &rotations);
-        n.forward_stage2(&[cloud], &s1, &rotations, &[region], Some(&rotations), None)
-    };
     // A bias on its output shifts every bin's score and width by that much.
     net.vars()["contact.1.bias"].set(&Tensor::new(&[0.5f32, -0.25], &Device::Cpu)?)?;
-    let (a, b) = (stage2(&plain)?, stage2(&net)?);
+    let (a, b) = (
+        stage2_at_identity(&plain, cloud)?.1,
+        stage2_at_identity(&net, cloud)?.1,
+    );
     let shift = |x: &Tensor, y: &Tensor, by: f64| -> anyhow::Result<f32> {
         Ok(((y - x)? - by)?.abs()?.max_all()?.to_scalar::<f32>()?)
     };
@@ -425,7 +431,10 @@ fn the_contact_head_starts_at_zero_and_then_corrects_each_bins_score_and_width()
     let (rows, cols) = net.vars()["contact.1.weight"].as_tensor().dims2()?;
     let ramp: Vec<f32> = (0..rows * cols).map(|i| (i % 5) as f32 * 0.3).collect();
     net.vars()["contact.1.weight"].set(&Tensor::from_vec(ramp, (rows, cols), &Device::Cpu)?)?;
-    let spread = stage2(&net)?.grasp_scores.flatten_all()?;
+    let spread = stage2_at_identity(&net, cloud)?
+        .1
+        .grasp_scores
+        .flatten_all()?;
     let spread = (spread.max(0)? - spread.min(0)?)?.to_scalar::<f32>()?;
     let before = a.grasp_scores.flatten_all()?;
     let before = (before.max(0)? - before.min(0)?)?.to_scalar::<f32>()?;
@@ -495,19 +504,16 @@ fn the_profile_head_starts_at_zero_and_then_corrects_each_angles_depths() -> any
         &net.infer(&[cloud], 1)?[0],
         0.0,
     );
-    let stage2 = |n: &GraspNet| -> anyhow::Result<crate::model::Stage2> {
-        let s1 = n.forward_stage1(&[cloud], 4, Mode::Train)?;
-        let rotations = vec![Matrix3::identity(); s1.grasp_points[0].len()];
-        let region = n.local_region(&s1.grasp_points[0], &rotations);
-        n.forward_stage2(&[cloud], &s1, &rotations, &[region], Some(&rotations), None)
-    };
     // Its output is (score, width) per depth: a bias on depth 1's score
     // shifts that depth's scores only, at every angle.
     let depths = net.config().num_depths;
     let mut bias = vec![0.0f32; 2 * depths];
     bias[2] = 0.5;
     net.vars()["contact_profile.2.bias"].set(&Tensor::new(bias.as_slice(), &Device::Cpu)?)?;
-    let (a, b) = (stage2(&plain)?, stage2(&net)?);
+    let (a, b) = (
+        stage2_at_identity(&plain, cloud)?.1,
+        stage2_at_identity(&net, cloud)?.1,
+    );
     let shift = (&b.grasp_scores - &a.grasp_scores)?;
     for d in 0..depths {
         let at = shift.narrow(2, d, 1)?.flatten_all()?.to_vec1::<f32>()?;

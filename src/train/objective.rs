@@ -34,7 +34,7 @@ use super::trainer::Objective;
 use crate::geometry::{Matrix3, Point3, Vector3};
 use crate::grasp::MAX_WIDTH;
 use crate::grasp::views::template_views;
-use crate::model::{GraspNet, Mode, QueryVoxels, Stage1};
+use crate::model::{GraspNet, Mode, QueryVoxels, Stage1, Variant};
 use crate::synth::targets::ViewTargets;
 
 /// The paper's query-voxel sample per scene during training.
@@ -171,28 +171,20 @@ impl GraspObjective {
     }
 
     /// At most `max_queries` voxels of the local region, drawn without
-    /// replacement, and their exact occupancy (1/0).
+    /// replacement.
     fn sample_queries(
         &self,
-        sample: &TrainSample,
-        targets: &ViewTargets,
         seeds: &[Point3],
         rotations: &[Matrix3],
         rng: &mut ChaCha8Rng,
-    ) -> (QueryVoxels, Vec<f32>) {
+    ) -> QueryVoxels {
         let region = self.net.local_region(seeds, rotations);
         let mut centres = region.centres;
         if centres.len() > self.max_queries {
             let picked = rand::seq::index::sample(rng, centres.len(), self.max_queries);
             centres = picked.iter().map(|i| centres[i]).collect();
         }
-        let queries = QueryVoxels::from_centres(&centres, self.net.config().query_voxel_size);
-        let occupied = queries
-            .centres
-            .iter()
-            .map(|c| f32::from(targets.occupied(&sample.augmentation.to_original(c))))
-            .collect();
-        (queries, occupied)
+        QueryVoxels::from_centres(&centres, self.net.config().query_voxel_size)
     }
 }
 
@@ -234,13 +226,20 @@ impl Objective for GraspObjective {
         let view_target = Tensor::from_vec(st.view, (m, cfg.num_views), &cpu)?;
         let view = smooth_l1(&s1.view_scores, &view_target, 1.0)?.mean_all()?;
 
-        // no_occupancy reads the region only for its contact head (observed
-        // occupancy; the targets go unused), on the same sampled voxels.
-        let (queries, occupied) = if self.net.reads_local_region() {
-            let (q, o) = self.sample_queries(sample, &targets, seeds, &st.rotations, rng);
-            (vec![q], o)
+        // no_occupancy reads the region only for its contact heads, which
+        // read the observed points: only the full variant needs targets.
+        let queries: Vec<QueryVoxels> = if self.net.reads_local_region() {
+            vec![self.sample_queries(seeds, &st.rotations, rng)]
         } else {
-            (Vec::new(), Vec::new())
+            Vec::new()
+        };
+        let occupied: Vec<f32> = match cfg.variant {
+            Variant::Full => queries[0]
+                .centres
+                .iter()
+                .map(|c| f32::from(targets.occupied(&sample.augmentation.to_original(c))))
+                .collect(),
+            Variant::NoOccupancy => Vec::new(),
         };
         let given = self.teacher_occupancy.then_some(occupied.as_slice());
         let s2 = self.net.forward_stage2(
@@ -294,7 +293,7 @@ impl Objective for GraspObjective {
 mod tests {
     use super::*;
     use crate::geometry::Isometry3;
-    use crate::model::{Config, Variant};
+    use crate::model::Config;
     use crate::synth::dataset::{LoadedScene, SceneMeta};
     use crate::synth::labels::{GRASPS_PER_POINT, ObjectLabels};
     use crate::synth::render::look_at;
