@@ -87,16 +87,14 @@ pub fn contact_features(
     let bins = num_angles * num_depths;
     let cells = num_angles * grid.slices * BANDS;
     let profile_row = num_angles * profile_len(cylinder);
+    let profile_values = if with_profile {
+        points.len() * profile_row
+    } else {
+        0
+    };
     let mut out = ContactFeatures {
         bins: vec![0.0f32; points.len() * bins * FEATURES],
-        profile: vec![
-            0.0f32;
-            if with_profile {
-                points.len() * profile_row
-            } else {
-                0
-            }
-        ],
+        profile: vec![0.0f32; profile_values],
     };
     // Each point's profile rows, or an empty slice when none is asked for.
     let mut profiles: Vec<&mut [f32]> = if with_profile {
