@@ -35,10 +35,11 @@ pub const DEFAULT_MIN_POINTS: usize = 64;
 /// NMS thresholds (graspnet-spec §5): translation (m) and rotation (rad).
 pub const NMS_TRANSLATION: f32 = 0.03;
 pub const NMS_ROTATION: f32 = std::f32::consts::PI / 6.0;
-/// Default [`PlanOptions::width_margin`] (m): the smallest margin within 0.1
-/// AP of the best on the validation scenes (README "The width margin and the
-/// weight choice").
-pub const DEFAULT_WIDTH_MARGIN: f32 = 0.02;
+/// Default [`PlanOptions::width_margin`] (m): with the served check, within
+/// 0.2 AP of the best margin (5 mm) on the validation scenes for both models,
+/// and 5 mm a side for an arm's pose error (README "A finer collision check
+/// (session 22)").
+pub const DEFAULT_WIDTH_MARGIN: f32 = 0.01;
 /// The width margins a request (or `occugrasp eval`) may ask for (m).
 pub const WIDTH_MARGIN_RANGE: std::ops::RangeInclusive<f32> = 0.0..=MAX_WIDTH;
 /// The pre-grasp pose sits this far back along the approach (m).
@@ -324,7 +325,7 @@ impl Planner {
         };
         let collision_free = options
             .collision_check
-            .then(|| collision_free(cloud, inference.occupancy.as_ref()));
+            .then(|| collision_free(&input.cloud, cloud, inference.occupancy.as_ref()));
         // The target and collision tests run inside NMS, on the grasps it
         // would keep, until max_grasps are kept: the same grasps as testing
         // all of them first, at a fraction of the cost (the model reads
@@ -410,15 +411,19 @@ fn retain_count(grasps: &mut Vec<Grasp>, keep: impl Fn(&Grasp) -> bool) -> usize
 /// Predicted occupied voxels at or above this p(occupied) join the observed
 /// points in the collision check.
 pub const OCCUPIED_PROBABILITY: f32 = 0.5;
-/// The service's collision threshold: half GSNet's 0.01, so one downsampled
-/// point in the gripper regions rejects an 8 cm grasp (GSNet's tolerates
-/// one). +1.9 / +1.6 served AP for the full model / the ablation on the test
-/// views (README, "A stricter collision check (session 17)").
-pub const SERVED_COLLISION_THRESHOLD: f32 = 0.005;
+/// The service's collision threshold: any downsampled point in the gripper
+/// regions rejects the grasp (GSNet's 0.01 tolerates one 1 cm point).
+pub const SERVED_COLLISION_THRESHOLD: f32 = 0.0;
+/// The voxel edge (m) the service's check downsamples the whole cropped cloud
+/// to: GSNet's 1 cm centroids miss fingers that graze a surface by a few
+/// millimetres (README "A finer collision check (session 22)").
+pub const SERVED_COLLISION_VOXEL: f32 = 0.003;
 
-/// The service's collision check: GSNet's with [`SERVED_COLLISION_THRESHOLD`].
+/// The service's collision check: GSNet's gripper model at
+/// [`SERVED_COLLISION_VOXEL`] with [`SERVED_COLLISION_THRESHOLD`].
 pub fn served_collision() -> CollisionConfig {
     CollisionConfig {
+        voxel_size: SERVED_COLLISION_VOXEL,
         collision_threshold: SERVED_COLLISION_THRESHOLD,
         ..CollisionConfig::default()
     }
@@ -427,9 +432,11 @@ pub fn served_collision() -> CollisionConfig {
 /// Grasps may dip this far into a fitted table plane (plane-fit noise, m).
 const TABLE_TOLERANCE: f32 = 0.005;
 
-/// The collision test (graspnet-spec §4) against the sampled observed points,
-/// the predicted occupied voxels, and the table plane when one was fitted.
+/// The collision test (graspnet-spec §4) against every observed point inside
+/// the crop (not only the model's sample: the check is finer than it), the
+/// predicted occupied voxels, and the table plane when one was fitted.
 fn collision_free(
+    input: &[Point3],
     cloud: &workspace::Preprocessed,
     occupancy: Option<&Occupancy>,
 ) -> impl Fn(&Grasp) -> bool + use<> {
@@ -438,7 +445,8 @@ fn collision_free(
         offset: -plane.offset,
         clearance: -TABLE_TOLERANCE,
     });
-    collision_filter(&cloud.points, occupancy, table, served_collision())
+    let observed: Vec<Point3> = cloud.cropped_index.iter().map(|&i| input[i]).collect();
+    collision_filter(&observed, occupancy, table, served_collision())
 }
 
 /// Accepts the grasps that collide with neither `points`, nor the occupied
@@ -636,8 +644,8 @@ mod tests {
 
     #[test]
     fn the_served_check_rejects_one_point_in_a_finger_that_gsnets_tolerates() {
-        // A 5 cm grasp's gripper regions hold 108 voxels: one point is
-        // 1/108, above the served 0.005 and below GSNet's 0.01.
+        // A 5 cm grasp's gripper regions hold 108 voxels of 1 cm: one point
+        // is 1/108, below GSNet's 0.01; the served check rejects any point.
         let one = grasp(0.9, Vector3::new(0.0, 0.0, 0.5), Matrix3::identity());
         let cloud = vec![Point3::new(-0.01, 0.03, 0.5)];
         let gsnet = collision_filter(&cloud, None, None, CollisionConfig::default());
@@ -652,6 +660,36 @@ mod tests {
                 ..PlanOptions::default()
             },
         };
+        let plan = planner.plan(&input).unwrap();
+        assert!(plan.grasps.is_empty());
+        assert_eq!(plan.removed.collision, 1);
+    }
+
+    #[test]
+    fn the_served_check_reads_every_cropped_point_not_only_the_sample() {
+        // 64 points are sampled for the model out of 6,401; the one in the
+        // grasp's finger is not among them, yet the check sees it.
+        let one = grasp(0.9, Vector3::new(0.0, 0.0, 0.5), Matrix3::identity());
+        let finger = Point3::new(-0.01, 0.03, 0.5);
+        let mut cloud: Vec<Point3> = (0..6400)
+            .map(|i| Point3::new(0.3 + 0.001 * (i % 80) as f32, 0.001 * (i / 80) as f32, 0.6))
+            .collect();
+        cloud.push(finger);
+        let planner = Planner::new(Arc::new(FixedGrasps(vec![one]))).with_min_points(1);
+        let crop = Crop::camera_aligned(Point3::new(-1.0, -1.0, 0.0), Point3::new(1.0, 1.0, 1.0));
+        let input = PlanInput {
+            cloud,
+            labels: None,
+            options: PlanOptions {
+                collision_check: true,
+                workspace: Some(crop),
+                width_margin: 0.0,
+                ..PlanOptions::default()
+            },
+        };
+        let sampled = planner.preprocess(&input).unwrap();
+        assert_eq!(sampled.points.len(), 64);
+        assert!(!sampled.points.contains(&finger));
         let plan = planner.plan(&input).unwrap();
         assert!(plan.grasps.is_empty());
         assert_eq!(plan.removed.collision, 1);

@@ -54,14 +54,15 @@ pub struct Args {
     /// widths; the service's default is `planner::DEFAULT_WIDTH_MARGIN`).
     #[arg(long, default_value_t = 0.0)]
     pub width_margin: f32,
-    /// Voxel edge (m) the collision check downsamples its points to (the
-    /// service's and GSNet's: 0.01).
-    #[arg(long, default_value_t = CollisionConfig::default().voxel_size)]
+    /// Voxel edge (m) the collision check downsamples its points to: the
+    /// service's 0.003 by default; GSNet's is 0.01, which every served figure
+    /// before session 22 used.
+    #[arg(long, default_value_t = crate::planner::SERVED_COLLISION_VOXEL)]
     pub collision_voxel_size: f32,
     /// Points per voxel of a gripper region's volume above which the check
-    /// calls a collision: the service's (one 1 cm point for an 8 cm grasp) by
-    /// default; GSNet's is 0.01 (two points), which every served figure before
-    /// session 17 used.
+    /// calls a collision: the service's 0 (any point) by default; served
+    /// figures of sessions 17–21 used 0.005 (one 1 cm point for an 8 cm
+    /// grasp), earlier ones GSNet's 0.01 (two points).
     #[arg(long, default_value_t = crate::planner::SERVED_COLLISION_THRESHOLD)]
     pub collision_threshold: f32,
     /// Re-score the planner's grasps by their true quality before ranking: the
@@ -131,8 +132,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         "--collision-voxel-size must lie in 0.002..=0.05 m"
     );
     anyhow::ensure!(
-        args.collision_threshold > 0.0 && args.collision_threshold.is_finite(),
-        "--collision-threshold must be positive"
+        args.collision_threshold >= 0.0 && args.collision_threshold.is_finite(),
+        "--collision-threshold must be zero or positive"
     );
     anyhow::ensure!(
         (args.candidates_per_point.is_none() && !args.unweighted_scores)

@@ -2,10 +2,10 @@
 //! grasp files, and (through [`GraspSource`]) any in-process planner such as
 //! the model.
 
-use crate::eval::view::ViewJudge;
+use crate::eval::view::{Outcome, ViewJudge};
 use crate::geometry::workspace::sample_points;
 use crate::geometry::{Isometry3, Point3, Vector3};
-use crate::grasp::collision::{CollisionConfig, TablePlane};
+use crate::grasp::collision::{CollisionConfig, CollisionDetector, TablePlane};
 use crate::grasp::views::{
     NUM_ANGLES, NUM_DEPTHS, angle_bin, depth_bin, rotation_from_approach, template_views,
 };
@@ -284,6 +284,14 @@ pub enum CollisionCheck {
     /// Against the observed points, the predicted occupied voxels and the
     /// table (the paper's CD; needs the full model).
     Occupancy,
+    /// A diagnostic that reads the scene: against the observed points, every
+    /// object's true surface samples and the table, i.e. the check a perfect
+    /// shape completion of the whole scene would allow.
+    TrueSurface,
+    /// A diagnostic that reads the scene: the evaluator's own collision test
+    /// (exact gripper boxes against the object shapes and the table), the AP
+    /// no collision check can exceed.
+    Exact,
 }
 
 /// The scene's table (z = 0 of the table frame, normal +z) in the camera
@@ -373,15 +381,39 @@ impl GraspSource for ModelPlanner<'_> {
             .next()
             .ok_or_else(|| anyhow::anyhow!("the model returned no result"))?;
         widen(&mut inference.grasps, self.width_margin, MAX_WIDTH);
+        let table = table_in_camera(&view.table_from_camera);
         let occupancy = match (self.collision, &inference.occupancy) {
             (CollisionCheck::None, _) => return Ok(inference),
+            (CollisionCheck::TrueSurface, _) => {
+                let camera_from_table = view.table_from_camera.inverse();
+                let surface: Vec<Point3> = view
+                    .collider
+                    .surface_points()
+                    .map(|p| camera_from_table * p)
+                    .collect();
+                let detector = CollisionDetector::new(points, &surface, self.collision_config);
+                inference
+                    .grasps
+                    .retain(|g| detector.check_with_table(g, Some(&table)).is_none());
+                return Ok(inference);
+            }
+            (CollisionCheck::Exact, _) => {
+                let judge = view.judge();
+                inference.grasps.retain(|g| {
+                    let (outcome, _) = judge.judge(g, judge.object_of(g));
+                    !matches!(
+                        outcome,
+                        Outcome::HitsTable | Outcome::HitsClutter | Outcome::HitsTarget
+                    )
+                });
+                return Ok(inference);
+            }
             (CollisionCheck::Observed, _) => None,
             (CollisionCheck::Occupancy, Some(occupancy)) => Some(occupancy),
             (CollisionCheck::Occupancy, None) => {
                 anyhow::bail!("--collision-check occupancy needs a model that predicts occupancy")
             }
         };
-        let table = table_in_camera(&view.table_from_camera);
         let keep = collision_filter(points, occupancy, Some(table), self.collision_config);
         inference.grasps.retain(|g| keep(g));
         Ok(inference)

@@ -211,12 +211,25 @@ mod tests {
         let m = evaluate_dataset(&dir, &source, &mut model, 10, &|| {}).unwrap();
         assert_eq!(m.ap.views(), 1);
         assert_eq!(m.occupancy_views, 1);
-        for collision in [CollisionCheck::Observed, CollisionCheck::Occupancy] {
+        for collision in [
+            CollisionCheck::Observed,
+            CollisionCheck::Occupancy,
+            CollisionCheck::TrueSurface,
+            CollisionCheck::Exact,
+        ] {
             let mut checked = ModelPlanner { collision, ..model };
             let c = evaluate_dataset(&dir, &source, &mut checked, 10, &|| {}).unwrap();
             assert_eq!(c.ap.views(), 1, "{collision:?}");
             assert!(c.grasps <= m.grasps, "{collision:?} only removes grasps");
+            if collision == CollisionCheck::Exact {
+                // The evaluator's own test: nothing it ranks hits anything.
+                assert_eq!(c.outcomes.hits(), 0);
+                assert!(c.outcomes.total() > 0);
+            }
         }
+        // The untrained model's grasps do hit things, so the exact check had
+        // work to do.
+        assert!(m.outcomes.hits() > 0, "{:?}", m.outcomes);
         assert!(m.occupancy.total() > 0);
         // Given the scene's own occupancy, the model's local regions score
         // perfectly; given every voxel occupied, as calling all occupied does.

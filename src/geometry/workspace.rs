@@ -116,8 +116,9 @@ pub struct Preprocessed {
     pub points: Vec<Point3>,
     /// For each sampled point, its index in the input cloud.
     pub source_index: Vec<usize>,
-    /// Valid input points inside the crop (before sampling).
-    pub cropped_count: usize,
+    /// Indices in the input cloud of the valid points inside the crop
+    /// (before sampling).
+    pub cropped_index: Vec<usize>,
     /// The crop that was applied, if any.
     pub crop: Option<Crop>,
     /// The table plane, when [`CropMode::Table`] found one.
@@ -205,7 +206,7 @@ pub fn preprocess(
     Ok(Preprocessed {
         points,
         source_index,
-        cropped_count: inside.len(),
+        cropped_index: inside,
         crop,
         table,
     })
@@ -448,9 +449,9 @@ mod tests {
         );
         assert_eq!(out.points.len(), 500);
         assert!(
-            out.cropped_count > 144 && out.cropped_count < 400,
+            out.cropped_index.len() > 144 && out.cropped_index.len() < 400,
             "{}",
-            out.cropped_count
+            out.cropped_index.len()
         );
     }
 
@@ -476,7 +477,7 @@ mod tests {
         cloud.extend((0..20).map(|i| Point3::new(i as f32 * 0.01, 0.0, 1.0)));
         let out = preprocess(&cloud, CropMode::None, 30, 5, 0).unwrap();
         assert!(out.source_index.iter().all(|&i| i >= 2));
-        assert_eq!(out.cropped_count, 20);
+        assert_eq!(out.cropped_index.len(), 20);
         let err = preprocess(&cloud, CropMode::None, 30, 50, 0).unwrap_err();
         assert_eq!(
             err,

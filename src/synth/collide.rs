@@ -149,6 +149,11 @@ impl SceneCollider {
         Self { objects }
     }
 
+    /// Every object's surface samples (table frame).
+    pub fn surface_points(&self) -> impl Iterator<Item = &Point3> {
+        self.objects.iter().flat_map(|o| &o.samples)
+    }
+
     /// Whether the gripper's fingers or palm meet the table or any object
     /// other than `skip` (pass `None` to test every object).
     pub fn collides(&self, gripper: &GripperPose, skip: Option<u16>) -> bool {
