@@ -323,9 +323,14 @@ impl Planner {
             ),
             _ => None,
         };
-        let collision_free = options
-            .collision_check
-            .then(|| collision_free(&input.cloud, cloud, inference.occupancy.as_ref()));
+        let collision_free = options.collision_check.then(|| {
+            collision_free(
+                &input.cloud,
+                cloud,
+                inference.occupancy.as_ref(),
+                options.seed,
+            )
+        });
         // The target and collision tests run inside NMS, on the grasps it
         // would keep, until max_grasps are kept: the same grasps as testing
         // all of them first, at a fraction of the cost (the model reads
@@ -419,6 +424,11 @@ pub const SERVED_COLLISION_THRESHOLD: f32 = 0.0;
 /// millimetres (README "A finer collision check (session 22)").
 pub const SERVED_COLLISION_VOXEL: f32 = 0.003;
 
+/// At most this many cropped points feed the check (a seeded sample of larger
+/// clouds): the downsampling costs ~30 ns a point, and 100,000 points keep
+/// every 3 mm voxel of a table scene that a 1280×720 camera would fill.
+pub const SERVED_COLLISION_MAX_POINTS: usize = 100_000;
+
 /// The service's collision check: GSNet's gripper model at
 /// [`SERVED_COLLISION_VOXEL`] with [`SERVED_COLLISION_THRESHOLD`].
 pub fn served_collision() -> CollisionConfig {
@@ -432,20 +442,30 @@ pub fn served_collision() -> CollisionConfig {
 /// Grasps may dip this far into a fitted table plane (plane-fit noise, m).
 const TABLE_TOLERANCE: f32 = 0.005;
 
-/// The collision test (graspnet-spec §4) against every observed point inside
-/// the crop (not only the model's sample: the check is finer than it), the
-/// predicted occupied voxels, and the table plane when one was fitted.
+/// The collision test (graspnet-spec §4) against the observed points inside
+/// the crop (all of them up to [`SERVED_COLLISION_MAX_POINTS`], not only the
+/// model's sample: the check is finer than it), the predicted occupied
+/// voxels, and the table plane when one was fitted.
 fn collision_free(
     input: &[Point3],
     cloud: &workspace::Preprocessed,
     occupancy: Option<&Occupancy>,
+    seed: u64,
 ) -> impl Fn(&Grasp) -> bool + use<> {
     let table = cloud.table.map(|plane| TablePlane {
         normal: plane.normal,
         offset: -plane.offset,
         clearance: -TABLE_TOLERANCE,
     });
-    let observed: Vec<Point3> = cloud.cropped_index.iter().map(|&i| input[i]).collect();
+    let cropped = &cloud.cropped_index;
+    let observed: Vec<Point3> = if cropped.len() > SERVED_COLLISION_MAX_POINTS {
+        workspace::sample_indices(cropped.len(), SERVED_COLLISION_MAX_POINTS, seed)
+            .iter()
+            .map(|&k| input[cropped[k]])
+            .collect()
+    } else {
+        cropped.iter().map(|&i| input[i]).collect()
+    };
     collision_filter(&observed, occupancy, table, served_collision())
 }
 
