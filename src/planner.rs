@@ -425,8 +425,8 @@ pub const SERVED_COLLISION_THRESHOLD: f32 = 0.0;
 pub const SERVED_COLLISION_VOXEL: f32 = 0.003;
 
 /// At most this many cropped points feed the check (a seeded sample of larger
-/// clouds): the downsampling costs ~30 ns a point, and 100,000 points keep
-/// every 3 mm voxel of a table scene that a 1280×720 camera would fill.
+/// clouds): the downsampling costs ~30 ns a point, and the crops of the test
+/// views (640×360) hold ~50,000, so their checks read every point.
 pub const SERVED_COLLISION_MAX_POINTS: usize = 100_000;
 
 /// The service's collision check: GSNet's gripper model at
