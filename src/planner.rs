@@ -466,29 +466,32 @@ fn collision_free(
     } else {
         cropped.iter().map(|&i| input[i]).collect()
     };
-    collision_filter(&observed, occupancy, table, served_collision())
+    let occupied = occupancy.map(occupied_centres).unwrap_or_default();
+    collision_filter(&observed, &occupied, table, served_collision())
 }
 
-/// Accepts the grasps that collide with neither `points`, nor the occupied
-/// voxels of `occupancy` (p ≥ [`OCCUPIED_PROBABILITY`]; None: observed points
-/// only, GSNet's check), nor the `table`, under `config`. One detector, built once.
+/// The centres of the voxels of `occupancy` at or above
+/// [`OCCUPIED_PROBABILITY`]: what the collision check adds to the observed points.
+pub fn occupied_centres(occupancy: &Occupancy) -> Vec<Point3> {
+    occupancy
+        .centres
+        .iter()
+        .zip(&occupancy.probability)
+        .filter(|(_, p)| **p >= OCCUPIED_PROBABILITY)
+        .map(|(c, _)| *c)
+        .collect()
+}
+
+/// Accepts the grasps that collide with neither `points`, nor the `extra`
+/// points (e.g. [`occupied_centres`]; empty: observed points only, GSNet's
+/// check), nor the `table`, under `config`. One detector, built once.
 pub fn collision_filter(
     points: &[Point3],
-    occupancy: Option<&Occupancy>,
+    extra: &[Point3],
     table: Option<TablePlane>,
     config: CollisionConfig,
 ) -> impl Fn(&Grasp) -> bool + use<> {
-    let occupied: Vec<Point3> = occupancy
-        .map(|o| {
-            o.centres
-                .iter()
-                .zip(&o.probability)
-                .filter(|(_, p)| **p >= OCCUPIED_PROBABILITY)
-                .map(|(c, _)| *c)
-                .collect()
-        })
-        .unwrap_or_default();
-    let detector = CollisionDetector::new(points, &occupied, config);
+    let detector = CollisionDetector::new(points, extra, config);
     move |grasp| detector.check_with_table(grasp, table.as_ref()).is_none()
 }
 
@@ -668,7 +671,7 @@ mod tests {
         // is 1/108, below GSNet's 0.01; the served check rejects any point.
         let one = grasp(0.9, Vector3::new(0.0, 0.0, 0.5), Matrix3::identity());
         let cloud = vec![Point3::new(-0.01, 0.03, 0.5)];
-        let gsnet = collision_filter(&cloud, None, None, CollisionConfig::default());
+        let gsnet = collision_filter(&cloud, &[], None, CollisionConfig::default());
         assert!(gsnet(&one));
         let planner = Planner::new(Arc::new(FixedGrasps(vec![one]))).with_min_points(1);
         let input = PlanInput {

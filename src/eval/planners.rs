@@ -5,13 +5,13 @@
 use crate::eval::view::{Outcome, ViewJudge};
 use crate::geometry::workspace::sample_points;
 use crate::geometry::{Isometry3, Point3, Vector3};
-use crate::grasp::collision::{CollisionConfig, CollisionDetector, TablePlane};
+use crate::grasp::collision::{CollisionConfig, TablePlane};
 use crate::grasp::views::{
     NUM_ANGLES, NUM_DEPTHS, angle_bin, depth_bin, rotation_from_approach, template_views,
 };
 use crate::grasp::{GRASP_HEIGHT, Grasp, MAX_WIDTH, widen};
 use crate::model::output::Inference;
-use crate::planner::collision_filter;
+use crate::planner::{collision_filter, occupied_centres};
 use crate::synth::collide::SceneCollider;
 use crate::synth::labels::GRASPS_PER_POINT;
 use crate::synth::objects::ObjectModel;
@@ -381,22 +381,8 @@ impl GraspSource for ModelPlanner<'_> {
             .next()
             .ok_or_else(|| anyhow::anyhow!("the model returned no result"))?;
         widen(&mut inference.grasps, self.width_margin, MAX_WIDTH);
-        let table = table_in_camera(&view.table_from_camera);
-        let occupancy = match (self.collision, &inference.occupancy) {
+        let extra: Vec<Point3> = match (self.collision, &inference.occupancy) {
             (CollisionCheck::None, _) => return Ok(inference),
-            (CollisionCheck::TrueSurface, _) => {
-                let camera_from_table = view.table_from_camera.inverse();
-                let surface: Vec<Point3> = view
-                    .collider
-                    .surface_points()
-                    .map(|p| camera_from_table * p)
-                    .collect();
-                let detector = CollisionDetector::new(points, &surface, self.collision_config);
-                inference
-                    .grasps
-                    .retain(|g| detector.check_with_table(g, Some(&table)).is_none());
-                return Ok(inference);
-            }
             (CollisionCheck::Exact, _) => {
                 let judge = view.judge();
                 inference.grasps.retain(|g| {
@@ -408,13 +394,21 @@ impl GraspSource for ModelPlanner<'_> {
                 });
                 return Ok(inference);
             }
-            (CollisionCheck::Observed, _) => None,
-            (CollisionCheck::Occupancy, Some(occupancy)) => Some(occupancy),
+            (CollisionCheck::Observed, _) => Vec::new(),
+            (CollisionCheck::Occupancy, Some(occupancy)) => occupied_centres(occupancy),
             (CollisionCheck::Occupancy, None) => {
                 anyhow::bail!("--collision-check occupancy needs a model that predicts occupancy")
             }
+            (CollisionCheck::TrueSurface, _) => {
+                let camera_from_table = view.table_from_camera.inverse();
+                view.collider
+                    .surface_points()
+                    .map(|p| camera_from_table * p)
+                    .collect()
+            }
         };
-        let keep = collision_filter(points, occupancy, Some(table), self.collision_config);
+        let table = table_in_camera(&view.table_from_camera);
+        let keep = collision_filter(points, &extra, Some(table), self.collision_config);
         inference.grasps.retain(|g| keep(g));
         Ok(inference)
     }
