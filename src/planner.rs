@@ -22,6 +22,7 @@ use rayon::prelude::*;
 use crate::geometry::workspace::{self, Crop, CropMode};
 use crate::geometry::{Isometry3, Matrix3, Point3, Vector3};
 use crate::grasp::collision::{CollisionConfig, CollisionDetector, TablePlane};
+use crate::grasp::gripper::EvalGripper;
 use crate::grasp::nms::{NmsConfig, select};
 use crate::grasp::{Grasp, MAX_WIDTH, widen};
 use crate::model::{Inference, Occupancy};
@@ -413,9 +414,14 @@ fn retain_count(grasps: &mut Vec<Grasp>, keep: impl Fn(&Grasp) -> bool) -> usize
     before - grasps.len()
 }
 
-/// Predicted occupied voxels at or above this p(occupied) join the observed
-/// points in the collision check.
-pub const OCCUPIED_PROBABILITY: f32 = 0.5;
+/// Predicted voxels at or above this p(occupied) join the observed points in
+/// the collision check: below the decoder's 0.5, as a missed collision costs
+/// more than a grasp given up (README "Occupied voxels as volumes (session 23)").
+pub const OCCUPIED_PROBABILITY: f32 = 0.3;
+/// Each occupied voxel enters the check as a lattice of this many points per
+/// axis that fills it: its centre alone lets through a finger that overlaps
+/// the voxel by less than half its edge.
+pub const OCCUPIED_LATTICE: usize = 3;
 /// The service's collision threshold: any downsampled point in the gripper
 /// regions rejects the grasp (GSNet's 0.01 tolerates one 1 cm point).
 pub const SERVED_COLLISION_THRESHOLD: f32 = 0.0;
@@ -429,12 +435,14 @@ pub const SERVED_COLLISION_VOXEL: f32 = 0.003;
 /// views (640×360) hold ~50,000, so their checks read every point.
 pub const SERVED_COLLISION_MAX_POINTS: usize = 100_000;
 
-/// The service's collision check: GSNet's gripper model at
-/// [`SERVED_COLLISION_VOXEL`] with [`SERVED_COLLISION_THRESHOLD`].
+/// The service's collision check: GSNet's finger, bottom and corridor
+/// regions around the gripper GraspNet evaluates (palm 2 cm behind the grasp
+/// point), at [`SERVED_COLLISION_VOXEL`] with [`SERVED_COLLISION_THRESHOLD`].
 pub fn served_collision() -> CollisionConfig {
     CollisionConfig {
         voxel_size: SERVED_COLLISION_VOXEL,
         collision_threshold: SERVED_COLLISION_THRESHOLD,
+        palm_depth: Some(EvalGripper::default().depth_base),
         ..CollisionConfig::default()
     }
 }
@@ -466,24 +474,41 @@ fn collision_free(
     } else {
         cropped.iter().map(|&i| input[i]).collect()
     };
-    let occupied = occupancy.map(occupied_centres).unwrap_or_default();
+    let occupied = occupancy
+        .map(|o| occupied_points(o, OCCUPIED_PROBABILITY, OCCUPIED_LATTICE))
+        .unwrap_or_default();
     collision_filter(&observed, &occupied, table, served_collision())
 }
 
-/// The centres of the voxels of `occupancy` at or above
-/// [`OCCUPIED_PROBABILITY`]: what the collision check adds to the observed points.
-pub fn occupied_centres(occupancy: &Occupancy) -> Vec<Point3> {
-    occupancy
+/// The voxels of `occupancy` at or above `probability`, each as the
+/// `lattice`³ points that fill its cube (query voxels are distinct cells of
+/// one axis-aligned grid): what the collision check adds to the observed
+/// points. The service passes [`OCCUPIED_PROBABILITY`] and [`OCCUPIED_LATTICE`].
+pub fn occupied_points(occupancy: &Occupancy, probability: f32, lattice: usize) -> Vec<Point3> {
+    let n = lattice;
+    let offsets: Vec<f32> = (0..n)
+        .map(|i| ((i as f32 + 0.5) / n as f32 - 0.5) * occupancy.voxel_size)
+        .collect();
+    let mut points = Vec::new();
+    let occupied = occupancy
         .centres
         .iter()
         .zip(&occupancy.probability)
-        .filter(|(_, p)| **p >= OCCUPIED_PROBABILITY)
-        .map(|(c, _)| *c)
-        .collect()
+        .filter(|(_, p)| **p >= probability);
+    for (c, _) in occupied {
+        for dx in &offsets {
+            for dy in &offsets {
+                for dz in &offsets {
+                    points.push(Point3::new(c.x + dx, c.y + dy, c.z + dz));
+                }
+            }
+        }
+    }
+    points
 }
 
 /// Accepts the grasps that collide with neither `points`, nor the `extra`
-/// points (e.g. [`occupied_centres`]; empty: observed points only, GSNet's
+/// points (e.g. [`occupied_points`]; empty: observed points only, GSNet's
 /// check), nor the `table`, under `config`. One detector, built once.
 pub fn collision_filter(
     points: &[Point3],
@@ -716,6 +741,30 @@ mod tests {
         let plan = planner.plan(&input).unwrap();
         assert!(plan.grasps.is_empty());
         assert_eq!(plan.removed.collision, 1);
+    }
+
+    #[test]
+    fn an_occupied_voxel_enters_the_check_as_its_volume_not_its_centre() {
+        // The right finger spans y in (0.025, 0.035); the first voxel, centred
+        // at y = 0.038, overlaps it by 2 mm; the second is not occupied enough.
+        let g = grasp(1.0, Vector3::zeros(), Matrix3::identity());
+        let occupancy = Occupancy {
+            voxel_size: 0.01,
+            centres: vec![Point3::new(0.0, 0.038, 0.0), Point3::new(0.0, -0.03, 0.0)],
+            probability: vec![0.4, 0.2],
+        };
+        let keeps = |extra: &[Point3]| collision_filter(&[], extra, None, served_collision())(&g);
+        assert!(
+            keeps(&occupancy.centres[..1]),
+            "the centre alone misses the finger"
+        );
+        let filled = occupied_points(&occupancy, OCCUPIED_PROBABILITY, OCCUPIED_LATTICE);
+        assert_eq!(filled.len(), 27);
+        let centre = occupancy.centres[0];
+        assert!(filled.iter().all(|p| (p - centre).amax() < 0.005));
+        assert!(!keeps(&filled));
+        let centres_only = occupied_points(&occupancy, 0.5, 1);
+        assert!(centres_only.is_empty(), "p 0.4 is below 0.5");
     }
 
     #[test]

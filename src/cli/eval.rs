@@ -7,6 +7,7 @@ use crate::eval::planners::{
 };
 use crate::eval::run::{SplitResult, evaluate_dataset};
 use crate::grasp::collision::CollisionConfig;
+use crate::grasp::gripper::EvalGripper;
 use crate::model::Readout;
 use crate::synth::dataset::read_manifest;
 use crate::synth::library::LibrarySource;
@@ -28,6 +29,15 @@ pub enum PlannerArg {
 }
 
 /// Arguments of `occugrasp eval`.
+/// The hand `--collision-check` models (`CollisionConfig::palm_depth`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum CollisionHand {
+    /// GSNet's: fingers of fixed length, the palm behind them.
+    Gsnet,
+    /// GraspNet's evaluation gripper: the palm 2 cm behind the grasp point.
+    Graspnet,
+}
+
 #[derive(Debug, clap::Args)]
 pub struct Args {
     /// Dataset directories written by `occugrasp synth` (one per split).
@@ -65,6 +75,21 @@ pub struct Args {
     /// grasp), earlier ones GSNet's 0.01 (two points).
     #[arg(long, default_value_t = crate::planner::SERVED_COLLISION_THRESHOLD)]
     pub collision_threshold: f32,
+    /// The hand the collision check models: GSNet's (fingers 6 cm back from
+    /// the fingertips, the palm behind them; served until session 22) or the
+    /// gripper GraspNet evaluates (the palm 2 cm behind the grasp point
+    /// whatever the depth; the service's).
+    #[arg(long, value_enum, default_value = "graspnet")]
+    pub collision_hand: CollisionHand,
+    /// p(occupied) from which a predicted query voxel joins
+    /// `--collision-check occupancy`: the service's 0.3 by default (0.5
+    /// until session 22).
+    #[arg(long, default_value_t = crate::planner::OCCUPIED_PROBABILITY)]
+    pub occupied_probability: f32,
+    /// Points per axis each such voxel enters the check as, filling its cube:
+    /// the service's 3 by default (1, the centre, until session 22).
+    #[arg(long, default_value_t = crate::planner::OCCUPIED_LATTICE)]
+    pub occupied_lattice: usize,
     /// Re-score the planner's grasps by their true quality before ranking: the
     /// AP its grasps allow when ranked perfectly (a diagnostic that reads the
     /// scene; set against the plain AP it shows how much the ranking loses).
@@ -136,6 +161,14 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         "--collision-threshold must be zero or positive"
     );
     anyhow::ensure!(
+        (0.0..=1.0).contains(&args.occupied_probability),
+        "--occupied-probability must lie in 0..=1"
+    );
+    anyhow::ensure!(
+        (1..=8).contains(&args.occupied_lattice),
+        "--occupied-lattice must lie in 1..=8"
+    );
+    anyhow::ensure!(
         (args.candidates_per_point.is_none() && !args.unweighted_scores)
             || args.planner == PlannerArg::Model,
         "--candidates-per-point and --unweighted-scores apply to --planner model only"
@@ -198,9 +231,15 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                     collision_config: CollisionConfig {
                         voxel_size: args.collision_voxel_size,
                         collision_threshold: args.collision_threshold,
+                        palm_depth: match args.collision_hand {
+                            CollisionHand::Gsnet => None,
+                            CollisionHand::Graspnet => Some(EvalGripper::default().depth_base),
+                        },
                         ..crate::planner::served_collision()
                     },
                     width_margin: args.width_margin,
+                    occupied_probability: args.occupied_probability,
+                    occupied_lattice: args.occupied_lattice,
                     occupancy_input: args.occupancy_input,
                 })
             }

@@ -11,7 +11,7 @@ use crate::grasp::views::{
 };
 use crate::grasp::{GRASP_HEIGHT, Grasp, MAX_WIDTH, widen};
 use crate::model::output::Inference;
-use crate::planner::{collision_filter, occupied_centres};
+use crate::planner::{collision_filter, occupied_points};
 use crate::synth::collide::SceneCollider;
 use crate::synth::labels::GRASPS_PER_POINT;
 use crate::synth::objects::ObjectModel;
@@ -325,6 +325,11 @@ pub struct ModelPlanner<'a> {
     pub collision_config: CollisionConfig,
     /// Added to every grasp's width (m), capped at the gripper's maximum.
     pub width_margin: f32,
+    /// The occupancy check's voxels: p(occupied) from which a query voxel
+    /// joins it, and the points per axis it enters as (the service's:
+    /// `planner::OCCUPIED_PROBABILITY`, `planner::OCCUPIED_LATTICE`).
+    pub occupied_probability: f32,
+    pub occupied_lattice: usize,
     /// The occupancy of its query voxels the full model's grasp features and
     /// the occupancy check read: its own prediction, or a diagnostic's.
     pub occupancy_input: OccupancyInput,
@@ -343,6 +348,23 @@ pub enum OccupancyInput {
     /// region's outline, not the object; the AP lost says how much the grasp
     /// head leans on the occupancy.
     AllOccupied,
+}
+
+impl<'a> ModelPlanner<'a> {
+    /// `net` on its own prediction, no collision check, no width margin, and
+    /// the service's check parameters for when a check is asked for.
+    pub fn new(net: &'a crate::model::net::GraspNet, seed: u64) -> Self {
+        Self {
+            net,
+            seed,
+            collision: CollisionCheck::None,
+            collision_config: crate::planner::served_collision(),
+            width_margin: 0.0,
+            occupied_probability: crate::planner::OCCUPIED_PROBABILITY,
+            occupied_lattice: crate::planner::OCCUPIED_LATTICE,
+            occupancy_input: OccupancyInput::Predicted,
+        }
+    }
 }
 
 impl GraspSource for ModelPlanner<'_> {
@@ -395,7 +417,9 @@ impl GraspSource for ModelPlanner<'_> {
                 return Ok(inference);
             }
             (CollisionCheck::Observed, _) => Vec::new(),
-            (CollisionCheck::Occupancy, Some(occupancy)) => occupied_centres(occupancy),
+            (CollisionCheck::Occupancy, Some(occupancy)) => {
+                occupied_points(occupancy, self.occupied_probability, self.occupied_lattice)
+            }
             (CollisionCheck::Occupancy, None) => {
                 anyhow::bail!("--collision-check occupancy needs a model that predicts occupancy")
             }

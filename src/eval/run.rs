@@ -200,14 +200,7 @@ mod tests {
         assert_eq!(rq.grasps, rb.grasps);
         let net =
             crate::model::net::GraspNet::new(crate::model::config::Config::tiny(), 0).unwrap();
-        let mut model = ModelPlanner {
-            net: &net,
-            seed: 0,
-            collision: CollisionCheck::None,
-            collision_config: crate::planner::served_collision(),
-            width_margin: 0.0,
-            occupancy_input: OccupancyInput::Predicted,
-        };
+        let mut model = ModelPlanner::new(&net, 0);
         let m = evaluate_dataset(&dir, &source, &mut model, 10, &|| {}).unwrap();
         assert_eq!(m.ap.views(), 1);
         assert_eq!(m.occupancy_views, 1);

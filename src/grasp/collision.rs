@@ -36,6 +36,13 @@ pub struct CollisionConfig {
     /// Also reject empty grasps: points between the fingers / inner volume
     /// (in voxels) below this. `None` (default) skips the test.
     pub empty_threshold: Option<f32>,
+    /// Where the palm face sits behind the grasp point (m). `None` (default)
+    /// is GSNet's hand: fingers `finger_length` long back from the fingertips,
+    /// so a shallow grasp's palm sits far back. `Some(0.02)` is the gripper
+    /// GraspNet evaluates (spec §1.4 (b)): the palm at −0.02 whatever the
+    /// depth, fingers from there to the fingertips; bottom and corridor follow
+    /// the palm.
+    pub palm_depth: Option<f32>,
 }
 
 impl Default for CollisionConfig {
@@ -47,6 +54,18 @@ impl Default for CollisionConfig {
             approach_distance: 0.05,
             collision_threshold: 0.01,
             empty_threshold: None,
+            palm_depth: None,
+        }
+    }
+}
+
+impl CollisionConfig {
+    /// The palm face's x in the gripper frame for a grasp of `depth`.
+    #[inline]
+    pub fn palm_x(&self, depth: f32) -> f32 {
+        match self.palm_depth {
+            Some(palm_depth) => -palm_depth,
+            None => depth - self.finger_length,
         }
     }
 }
@@ -121,10 +140,10 @@ impl CollisionDetector {
         let c = &self.config;
         let (w, d, h) = (grasp.width, grasp.depth, grasp.height);
         let fw = c.finger_width;
-        let len = c.finger_length;
+        let palm = c.palm_x(d);
         let d_app = c.approach_distance.max(fw);
         let (half_w, outer, half_h) = (w / 2.0, w / 2.0 + fw, h / 2.0);
-        let x_lo = d - len - fw - d_app;
+        let x_lo = palm - fw - d_app;
         // World AABB of the checked box (x in [x_lo, d], |y| <= outer, |z| <= h/2).
         let local_centre = Vector3::new((x_lo + d) / 2.0, 0.0, 0.0);
         let local_half = Vector3::new((d - x_lo) / 2.0, outer, half_h);
@@ -132,7 +151,7 @@ impl CollisionDetector {
         let half = grasp.rotation.abs() * local_half;
         let (lo, hi) = (Point3::from(centre - half), Point3::from(centre + half));
         let v3 = c.voxel_size.powi(3);
-        let volume_finger = h * len * fw / v3;
+        let volume_finger = h * (d - palm) * fw / v3;
         let volume_bottom = h * (w + 2.0 * fw) * fw / v3;
         let volume_shift = h * (w + 2.0 * fw) * d_app / v3;
         let volume = 2.0 * volume_finger + volume_bottom + volume_shift;
@@ -144,12 +163,12 @@ impl CollisionDetector {
             if !(-half_h < q.z && q.z < half_h) {
                 return ControlFlow::Continue(());
             }
-            let in_fingers_x = d - len < q.x && q.x < d;
+            let in_fingers_x = palm < q.x && q.x < d;
             let in_span = -outer < q.y && q.y < outer;
             let finger =
                 in_fingers_x && ((-outer < q.y && q.y < -half_w) || (half_w < q.y && q.y < outer));
-            let bottom = in_span && d - len - fw < q.x && q.x <= d - len;
-            let shifting = in_span && x_lo < q.x && q.x <= d - len - fw;
+            let bottom = in_span && palm - fw < q.x && q.x <= palm;
+            let shifting = in_span && x_lo < q.x && q.x <= palm - fw;
             if finger || bottom || shifting {
                 body += 1;
                 // The verdict cannot change once the threshold is passed.
@@ -165,7 +184,7 @@ impl CollisionDetector {
             return Some(Rejection::Points);
         }
         if let Some(empty) = c.empty_threshold
-            && (inner as f32 / (h * len * w / v3)) < empty
+            && (inner as f32 / (h * (d - palm) * w / v3)) < empty
         {
             return Some(Rejection::Empty);
         }
@@ -197,12 +216,12 @@ impl CollisionDetector {
 /// Whether any corner of the fingers or the bottom (palm) of the check's
 /// gripper model sits lower than `table.clearance` above the plane.
 pub fn below_table(grasp: &Grasp, table: &TablePlane, config: &CollisionConfig) -> bool {
-    let (d, fw, len) = (grasp.depth, config.finger_width, config.finger_length);
+    let (d, fw) = (grasp.depth, config.finger_width);
     let outer = grasp.width / 2.0 + fw;
     let half_h = grasp.height / 2.0;
-    // Fingers span x in [d - L, d]; the bottom adds [d - L - fw, d - L]; both
+    // Fingers span x in [palm, d]; the bottom adds [palm - fw, palm]; both
     // span y in [-outer, outer] at their outer faces, so the hull's corners are:
-    let xs = [d, d - len - fw];
+    let xs = [d, config.palm_x(d) - fw];
     for x in xs {
         for y in [-outer, outer] {
             for z in [-half_h, half_h] {
@@ -387,5 +406,36 @@ mod tests {
             CollisionConfig::default(),
         );
         assert_eq!(two.check(&grasp), Some(Rejection::Points));
+    }
+
+    #[test]
+    fn the_evaluated_hands_palm_sits_2_cm_behind_the_grasp_point_at_any_depth() {
+        // A 1 cm deep top-down grasp over a lone point 2.5 cm above the grasp
+        // point, between the fingers: GSNet's 6 cm fingers put their palm
+        // 5 cm back and close around it; the evaluated gripper's palm
+        // (x in (-0.03, -0.02]) meets it.
+        let shallow = top_down(Vector3::new(0.0, 0.0, 0.1), 0.05, 0.01);
+        let point = [Point3::new(0.0, 0.0, 0.125)];
+        let any_point = CollisionConfig {
+            collision_threshold: 0.0,
+            ..CollisionConfig::default()
+        };
+        let evaluated = CollisionConfig {
+            palm_depth: Some(0.02),
+            ..any_point
+        };
+        let gsnet = CollisionDetector::new(&point, &[], any_point);
+        assert_eq!(gsnet.check(&shallow), None);
+        let graspnet = CollisionDetector::new(&point, &[], evaluated);
+        assert_eq!(graspnet.check(&shallow), Some(Rejection::Points));
+        // At 4 cm depth both hands put the palm at -0.02: the same verdicts.
+        let deep = top_down(Vector3::new(0.0, 0.0, 0.08), 0.05, 0.04);
+        let below = [Point3::new(0.0, 0.0, 0.085)];
+        for config in [any_point, evaluated] {
+            let det = CollisionDetector::new(&below, &[], config);
+            assert_eq!(det.check(&deep), None, "between the jaws");
+            let det = CollisionDetector::new(&[Point3::new(0.0, 0.0, 0.105)], &[], config);
+            assert_eq!(det.check(&deep), Some(Rejection::Points), "in the palm");
+        }
     }
 }

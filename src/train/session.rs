@@ -20,7 +20,7 @@ use super::loss::LossWeights;
 use super::objective::GraspObjective;
 use super::trainer::{Figures, LoopSettings, Summary, train};
 use crate::cli::train::Options;
-use crate::eval::planners::{CollisionCheck, ModelPlanner, OccupancyInput};
+use crate::eval::planners::ModelPlanner;
 use crate::eval::run::evaluate_dataset;
 use crate::model::{Config, GraspNet, Variant};
 
@@ -30,14 +30,7 @@ pub const CHECKPOINT: &str = "last.safetensors";
 /// AP, AP_0.8, AP_0.4 (in %, as the evaluator reports them) and, for the full
 /// model, IoU and F1 of the first `views` views of `split`.
 pub fn validate(net: &GraspNet, split: &SplitData, views: usize) -> anyhow::Result<Figures> {
-    let mut planner = ModelPlanner {
-        net,
-        seed: 0,
-        collision: CollisionCheck::None,
-        collision_config: crate::planner::served_collision(),
-        width_margin: 0.0,
-        occupancy_input: OccupancyInput::Predicted,
-    };
+    let mut planner = ModelPlanner::new(net, 0);
     let r = evaluate_dataset(
         &split.dir,
         split.source.as_ref(),
