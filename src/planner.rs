@@ -418,10 +418,11 @@ fn retain_count(grasps: &mut Vec<Grasp>, keep: impl Fn(&Grasp) -> bool) -> usize
 /// the collision check: below the decoder's 0.5, as a missed collision costs
 /// more than a grasp given up (README "Occupied voxels as volumes (session 23)").
 pub const OCCUPIED_PROBABILITY: f32 = 0.3;
-/// Each occupied voxel enters the check as a lattice of this many points per
-/// axis that fills it: its centre alone lets through a finger that overlaps
-/// the voxel by less than half its edge.
-pub const OCCUPIED_LATTICE: usize = 3;
+/// An occupied voxel collides when a gripper region grown by this fraction
+/// of its edge reaches its centre: half an edge takes in the voxels a region
+/// overlaps (all but those it clips at a corner); the centre alone (0) lets
+/// through a finger that overlaps the voxel by less than half its edge.
+pub const OCCUPIED_GROWTH: f32 = 0.5;
 /// The service's collision threshold: any downsampled point in the gripper
 /// regions rejects the grasp (GSNet's 0.01 tolerates one 1 cm point).
 pub const SERVED_COLLISION_THRESHOLD: f32 = 0.0;
@@ -474,49 +475,32 @@ fn collision_free(
     } else {
         cropped.iter().map(|&i| input[i]).collect()
     };
-    let occupied = occupancy
-        .map(|o| occupied_points(o, OCCUPIED_PROBABILITY, OCCUPIED_LATTICE))
-        .unwrap_or_default();
-    collision_filter(&observed, &occupied, table, served_collision())
+    let mut detector = CollisionDetector::new(&observed, &[], served_collision());
+    if let Some(occupancy) = occupancy {
+        let centres = occupied_centres(occupancy, OCCUPIED_PROBABILITY);
+        detector = detector.with_volumes(&centres, OCCUPIED_GROWTH * occupancy.voxel_size);
+    }
+    collision_filter(detector, table)
 }
 
-/// The voxels of `occupancy` at or above `probability`, each as the
-/// `lattice`³ points that fill its cube (query voxels are distinct cells of
-/// one axis-aligned grid): what the collision check adds to the observed
-/// points. The service passes [`OCCUPIED_PROBABILITY`] and [`OCCUPIED_LATTICE`].
-pub fn occupied_points(occupancy: &Occupancy, probability: f32, lattice: usize) -> Vec<Point3> {
-    let n = lattice;
-    let offsets: Vec<f32> = (0..n)
-        .map(|i| ((i as f32 + 0.5) / n as f32 - 0.5) * occupancy.voxel_size)
-        .collect();
-    let mut points = Vec::new();
-    let occupied = occupancy
+/// The centres of the voxels of `occupancy` at or above `probability` (the
+/// service's: [`OCCUPIED_PROBABILITY`]): what the collision check adds to the
+/// observed points, as cells grown into by [`OCCUPIED_GROWTH`] of their edge.
+pub fn occupied_centres(occupancy: &Occupancy, probability: f32) -> Vec<Point3> {
+    occupancy
         .centres
         .iter()
         .zip(&occupancy.probability)
-        .filter(|(_, p)| **p >= probability);
-    for (c, _) in occupied {
-        for dx in &offsets {
-            for dy in &offsets {
-                for dz in &offsets {
-                    points.push(Point3::new(c.x + dx, c.y + dy, c.z + dz));
-                }
-            }
-        }
-    }
-    points
+        .filter(|(_, p)| **p >= probability)
+        .map(|(c, _)| *c)
+        .collect()
 }
 
-/// Accepts the grasps that collide with neither `points`, nor the `extra`
-/// points (e.g. [`occupied_points`]; empty: observed points only, GSNet's
-/// check), nor the `table`, under `config`. One detector, built once.
+/// Accepts the grasps that `detector` passes and that stay above the `table`.
 pub fn collision_filter(
-    points: &[Point3],
-    extra: &[Point3],
+    detector: CollisionDetector,
     table: Option<TablePlane>,
-    config: CollisionConfig,
 ) -> impl Fn(&Grasp) -> bool + use<> {
-    let detector = CollisionDetector::new(points, extra, config);
     move |grasp| detector.check_with_table(grasp, table.as_ref()).is_none()
 }
 
@@ -696,7 +680,10 @@ mod tests {
         // is 1/108, below GSNet's 0.01; the served check rejects any point.
         let one = grasp(0.9, Vector3::new(0.0, 0.0, 0.5), Matrix3::identity());
         let cloud = vec![Point3::new(-0.01, 0.03, 0.5)];
-        let gsnet = collision_filter(&cloud, &[], None, CollisionConfig::default());
+        let gsnet = collision_filter(
+            CollisionDetector::new(&cloud, &[], CollisionConfig::default()),
+            None,
+        );
         assert!(gsnet(&one));
         let planner = Planner::new(Arc::new(FixedGrasps(vec![one]))).with_min_points(1);
         let input = PlanInput {
@@ -753,18 +740,20 @@ mod tests {
             centres: vec![Point3::new(0.0, 0.038, 0.0), Point3::new(0.0, -0.03, 0.0)],
             probability: vec![0.4, 0.2],
         };
-        let keeps = |extra: &[Point3]| collision_filter(&[], extra, None, served_collision())(&g);
-        assert!(
-            keeps(&occupancy.centres[..1]),
-            "the centre alone misses the finger"
-        );
-        let filled = occupied_points(&occupancy, OCCUPIED_PROBABILITY, OCCUPIED_LATTICE);
-        assert_eq!(filled.len(), 27);
-        let centre = occupancy.centres[0];
-        assert!(filled.iter().all(|p| (p - centre).amax() < 0.005));
-        assert!(!keeps(&filled));
-        let centres_only = occupied_points(&occupancy, 0.5, 1);
-        assert!(centres_only.is_empty(), "p 0.4 is below 0.5");
+        let centres = occupied_centres(&occupancy, OCCUPIED_PROBABILITY);
+        assert_eq!(centres, occupancy.centres[..1]);
+        let keeps = |grow: f32| {
+            let detector =
+                CollisionDetector::new(&[], &[], served_collision()).with_volumes(&centres, grow);
+            collision_filter(detector, None)(&g)
+        };
+        assert!(keeps(0.0), "the centre alone misses the finger");
+        assert!(!keeps(OCCUPIED_GROWTH * occupancy.voxel_size));
+        // A voxel 4 mm clear of the finger stays clear.
+        let clear = [Point3::new(0.0, 0.044, 0.0)];
+        let detector = CollisionDetector::new(&[], &[], served_collision())
+            .with_volumes(&clear, OCCUPIED_GROWTH * occupancy.voxel_size);
+        assert!(collision_filter(detector, None)(&g));
     }
 
     #[test]

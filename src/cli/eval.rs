@@ -86,10 +86,11 @@ pub struct Args {
     /// until session 22).
     #[arg(long, default_value_t = crate::planner::OCCUPIED_PROBABILITY)]
     pub occupied_probability: f32,
-    /// Points per axis each such voxel enters the check as, filling its cube:
-    /// the service's 3 by default (1, the centre, until session 22).
-    #[arg(long, default_value_t = crate::planner::OCCUPIED_LATTICE)]
-    pub occupied_lattice: usize,
+    /// Fraction of such a voxel's edge the gripper regions grow by to reach
+    /// its centre: the service's 0.5 by default (the voxels a region
+    /// overlaps; 0, the centre alone, until session 22).
+    #[arg(long, default_value_t = crate::planner::OCCUPIED_GROWTH)]
+    pub occupied_growth: f32,
     /// Re-score the planner's grasps by their true quality before ranking: the
     /// AP its grasps allow when ranked perfectly (a diagnostic that reads the
     /// scene; set against the plain AP it shows how much the ranking loses).
@@ -165,8 +166,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         "--occupied-probability must lie in 0..=1"
     );
     anyhow::ensure!(
-        (1..=8).contains(&args.occupied_lattice),
-        "--occupied-lattice must lie in 1..=8"
+        (0.0..=1.0).contains(&args.occupied_growth),
+        "--occupied-growth must lie in 0..=1"
     );
     anyhow::ensure!(
         (args.candidates_per_point.is_none() && !args.unweighted_scores)
@@ -239,7 +240,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                     },
                     width_margin: args.width_margin,
                     occupied_probability: args.occupied_probability,
-                    occupied_lattice: args.occupied_lattice,
+                    occupied_growth: args.occupied_growth,
                     occupancy_input: args.occupancy_input,
                 })
             }

@@ -5,13 +5,13 @@
 use crate::eval::view::{Outcome, ViewJudge};
 use crate::geometry::workspace::sample_points;
 use crate::geometry::{Isometry3, Point3, Vector3};
-use crate::grasp::collision::{CollisionConfig, TablePlane};
+use crate::grasp::collision::{CollisionConfig, CollisionDetector, TablePlane};
 use crate::grasp::views::{
     NUM_ANGLES, NUM_DEPTHS, angle_bin, depth_bin, rotation_from_approach, template_views,
 };
 use crate::grasp::{GRASP_HEIGHT, Grasp, MAX_WIDTH, widen};
 use crate::model::output::Inference;
-use crate::planner::{collision_filter, occupied_points};
+use crate::planner::{collision_filter, occupied_centres};
 use crate::synth::collide::SceneCollider;
 use crate::synth::labels::GRASPS_PER_POINT;
 use crate::synth::objects::ObjectModel;
@@ -326,10 +326,11 @@ pub struct ModelPlanner<'a> {
     /// Added to every grasp's width (m), capped at the gripper's maximum.
     pub width_margin: f32,
     /// The occupancy check's voxels: p(occupied) from which a query voxel
-    /// joins it, and the points per axis it enters as (the service's:
-    /// `planner::OCCUPIED_PROBABILITY`, `planner::OCCUPIED_LATTICE`).
+    /// joins it, and the fraction of its edge the gripper regions grow by to
+    /// reach its centre (the service's: `planner::OCCUPIED_PROBABILITY`,
+    /// `planner::OCCUPIED_GROWTH`).
     pub occupied_probability: f32,
-    pub occupied_lattice: usize,
+    pub occupied_growth: f32,
     /// The occupancy of its query voxels the full model's grasp features and
     /// the occupancy check read: its own prediction, or a diagnostic's.
     pub occupancy_input: OccupancyInput,
@@ -361,7 +362,7 @@ impl<'a> ModelPlanner<'a> {
             collision_config: crate::planner::served_collision(),
             width_margin: 0.0,
             occupied_probability: crate::planner::OCCUPIED_PROBABILITY,
-            occupied_lattice: crate::planner::OCCUPIED_LATTICE,
+            occupied_growth: crate::planner::OCCUPIED_GROWTH,
             occupancy_input: OccupancyInput::Predicted,
         }
     }
@@ -403,6 +404,7 @@ impl GraspSource for ModelPlanner<'_> {
             .next()
             .ok_or_else(|| anyhow::anyhow!("the model returned no result"))?;
         widen(&mut inference.grasps, self.width_margin, MAX_WIDTH);
+        let mut volumes: Option<(Vec<Point3>, f32)> = None;
         let extra: Vec<Point3> = match (self.collision, &inference.occupancy) {
             (CollisionCheck::None, _) => return Ok(inference),
             (CollisionCheck::Exact, _) => {
@@ -418,7 +420,9 @@ impl GraspSource for ModelPlanner<'_> {
             }
             (CollisionCheck::Observed, _) => Vec::new(),
             (CollisionCheck::Occupancy, Some(occupancy)) => {
-                occupied_points(occupancy, self.occupied_probability, self.occupied_lattice)
+                let centres = occupied_centres(occupancy, self.occupied_probability);
+                volumes = Some((centres, self.occupied_growth * occupancy.voxel_size));
+                Vec::new()
             }
             (CollisionCheck::Occupancy, None) => {
                 anyhow::bail!("--collision-check occupancy needs a model that predicts occupancy")
@@ -432,7 +436,11 @@ impl GraspSource for ModelPlanner<'_> {
             }
         };
         let table = table_in_camera(&view.table_from_camera);
-        let keep = collision_filter(points, &extra, Some(table), self.collision_config);
+        let mut detector = CollisionDetector::new(points, &extra, self.collision_config);
+        if let Some((centres, grow)) = &volumes {
+            detector = detector.with_volumes(centres, *grow);
+        }
+        let keep = collision_filter(detector, Some(table));
         inference.grasps.retain(|g| keep(g));
         Ok(inference)
     }

@@ -96,6 +96,74 @@ impl TablePlane {
 pub struct CollisionDetector {
     config: CollisionConfig,
     grid: PointGrid,
+    /// Centres of solid cells (predicted occupied voxels) and how far the
+    /// gripper regions grow to reach them (m).
+    volumes: Option<(PointGrid, f32)>,
+}
+
+/// The gripper regions of one grasp in its frame (see the module doc): the
+/// fingers, and the back block that joins the bottom and the corridor.
+struct Regions {
+    palm: f32,
+    depth: f32,
+    half_w: f32,
+    outer: f32,
+    half_h: f32,
+    x_lo: f32,
+}
+
+/// Where a gripper-frame point falls.
+#[derive(PartialEq)]
+enum Region {
+    Body,
+    Inner,
+    Outside,
+}
+
+impl Regions {
+    fn new(grasp: &Grasp, c: &CollisionConfig) -> Self {
+        let fw = c.finger_width;
+        let palm = c.palm_x(grasp.depth);
+        Self {
+            palm,
+            depth: grasp.depth,
+            half_w: grasp.width / 2.0,
+            outer: grasp.width / 2.0 + fw,
+            half_h: grasp.height / 2.0,
+            x_lo: palm - fw - c.approach_distance.max(fw),
+        }
+    }
+
+    /// The region of `q` with every body region grown by `grow` on all sides
+    /// (0: the regions as GSNet writes them).
+    #[inline]
+    fn classify(&self, q: &Vector3, grow: f32) -> Region {
+        if !(-self.half_h - grow < q.z && q.z < self.half_h + grow) {
+            return Region::Outside;
+        }
+        let (outer, half_w) = (self.outer + grow, self.half_w - grow);
+        let in_fingers_x = self.palm - grow < q.x && q.x < self.depth + grow;
+        let in_span = -outer < q.y && q.y < outer;
+        let finger = in_fingers_x && in_span && (q.y < -half_w || half_w < q.y);
+        let back = in_span && self.x_lo - grow < q.x && q.x <= self.palm + grow;
+        if finger || back {
+            Region::Body
+        } else if in_fingers_x && in_span {
+            Region::Inner
+        } else {
+            Region::Outside
+        }
+    }
+
+    /// The world AABB of the regions grown by `grow`.
+    fn bounds(&self, grasp: &Grasp, grow: f32) -> (Point3, Point3) {
+        let local_centre = Vector3::new((self.x_lo + self.depth) / 2.0, 0.0, 0.0);
+        let local_half =
+            Vector3::new((self.depth - self.x_lo) / 2.0, self.outer, self.half_h).add_scalar(grow);
+        let centre = grasp.translation + grasp.rotation * local_centre;
+        let half = grasp.rotation.abs() * local_half;
+        (Point3::from(centre - half), Point3::from(centre + half))
+    }
 }
 
 /// Why a grasp was rejected.
@@ -122,6 +190,18 @@ impl CollisionDetector {
         Self {
             config,
             grid: PointGrid::new(downsampled, 0.02),
+            volumes: None,
+        }
+    }
+
+    /// Adds solid cells by their centres (e.g. predicted occupied voxels, not
+    /// downsampled): one collides when a gripper region grown by `grow` (m)
+    /// on every side reaches its centre. Half a cubic cell's edge takes in
+    /// nearly all the cells a region overlaps, 0 only those it holds the centre of.
+    pub fn with_volumes(self, centres: &[Point3], grow: f32) -> Self {
+        Self {
+            volumes: Some((PointGrid::new(centres.to_vec(), 0.02), grow.max(0.0))),
+            ..self
         }
     }
 
@@ -140,48 +220,48 @@ impl CollisionDetector {
         let c = &self.config;
         let (w, d, h) = (grasp.width, grasp.depth, grasp.height);
         let fw = c.finger_width;
-        let palm = c.palm_x(d);
-        let d_app = c.approach_distance.max(fw);
-        let (half_w, outer, half_h) = (w / 2.0, w / 2.0 + fw, h / 2.0);
-        let x_lo = palm - fw - d_app;
-        // World AABB of the checked box (x in [x_lo, d], |y| <= outer, |z| <= h/2).
-        let local_centre = Vector3::new((x_lo + d) / 2.0, 0.0, 0.0);
-        let local_half = Vector3::new((d - x_lo) / 2.0, outer, half_h);
-        let centre = grasp.translation + grasp.rotation * local_centre;
-        let half = grasp.rotation.abs() * local_half;
-        let (lo, hi) = (Point3::from(centre - half), Point3::from(centre + half));
+        let regions = Regions::new(grasp, c);
+        let palm = regions.palm;
         let v3 = c.voxel_size.powi(3);
         let volume_finger = h * (d - palm) * fw / v3;
-        let volume_bottom = h * (w + 2.0 * fw) * fw / v3;
-        let volume_shift = h * (w + 2.0 * fw) * d_app / v3;
-        let volume = 2.0 * volume_finger + volume_bottom + volume_shift;
+        let volume_back = h * (w + 2.0 * fw) * (palm - regions.x_lo) / v3;
+        let volume = 2.0 * volume_finger + volume_back;
         let collides = |body: usize| body as f32 / (volume + 1e-6) > c.collision_threshold;
         let rt = grasp.rotation.transpose();
         let (mut body, mut inner) = (0usize, 0usize);
+        let (lo, hi) = regions.bounds(grasp, 0.0);
         let scan = self.grid.try_for_each_in_box(&lo, &hi, |_, p| {
-            let q = rt * (p.coords - grasp.translation);
-            if !(-half_h < q.z && q.z < half_h) {
-                return ControlFlow::Continue(());
-            }
-            let in_fingers_x = palm < q.x && q.x < d;
-            let in_span = -outer < q.y && q.y < outer;
-            let finger =
-                in_fingers_x && ((-outer < q.y && q.y < -half_w) || (half_w < q.y && q.y < outer));
-            let bottom = in_span && palm - fw < q.x && q.x <= palm;
-            let shifting = in_span && x_lo < q.x && q.x <= palm - fw;
-            if finger || bottom || shifting {
-                body += 1;
-                // The verdict cannot change once the threshold is passed.
-                if collides(body) {
-                    return ControlFlow::Break(());
+            match regions.classify(&(rt * (p.coords - grasp.translation)), 0.0) {
+                Region::Body => {
+                    body += 1;
+                    // The verdict cannot change once the threshold is passed.
+                    if collides(body) {
+                        return ControlFlow::Break(());
+                    }
                 }
-            } else if in_fingers_x && -half_w <= q.y && q.y <= half_w {
-                inner += 1;
+                Region::Inner => inner += 1,
+                Region::Outside => {}
             }
             ControlFlow::Continue(())
         });
         if scan.is_break() || collides(body) {
             return Some(Rejection::Points);
+        }
+        if let Some((volumes, grow)) = &self.volumes {
+            let (lo, hi) = regions.bounds(grasp, *grow);
+            let scan = volumes.try_for_each_in_box(&lo, &hi, |_, p| {
+                let q = rt * (p.coords - grasp.translation);
+                if regions.classify(&q, *grow) == Region::Body {
+                    body += 1;
+                    if collides(body) {
+                        return ControlFlow::Break(());
+                    }
+                }
+                ControlFlow::Continue(())
+            });
+            if scan.is_break() {
+                return Some(Rejection::Points);
+            }
         }
         if let Some(empty) = c.empty_threshold
             && (inner as f32 / (h * (d - palm) * w / v3)) < empty
