@@ -1,16 +1,21 @@
 //! Model-free collision check of predicted grasps (graspnet-spec §4, GSNet's
 //! `ModelFreeCollisionDetector`), plus a table-plane clearance check.
 //!
-//! The scene points (observed, optionally with the centres of predicted
-//! occupied voxels: the paper's "+CD") are voxel-downsampled to centroids and
-//! put in a grid. For each grasp only the points near its gripper are mapped
-//! into the gripper frame `q = Rᵀ(p − t)` and counted in the fingers
-//! (`d − L < x < d`, `w/2 < |y| < w/2 + fw`), the bottom
-//! (`d − L − fw < x ≤ d − L`) and the approach corridor behind it
-//! (`d − L − fw − D_app < x ≤ d − L − fw`), all within `|z| < h/2` (h = the
-//! grasp's height). The grasp collides when the count divided by the
-//! region's volume in voxels exceeds the threshold; with the defaults
-//! (v = 0.01, w = 0.08) that is two or more points.
+//! The scene points (observed, optionally with extra points such as an
+//! object's surface samples) are voxel-downsampled to centroids and put in a
+//! grid. For each grasp only the points near its gripper are mapped into the
+//! gripper frame `q = Rᵀ(p − t)` and counted in the fingers (`P < x < d`,
+//! `w/2 < |y| < w/2 + fw`), the bottom (`P − fw < x ≤ P`) and the approach
+//! corridor behind it (`P − fw − D_app < x ≤ P − fw`), all within `|z| < h/2`
+//! (h = the grasp's height), where the palm face P is GSNet's `d − L` or,
+//! with `palm_depth`, GraspNet's fixed −0.02. The grasp collides when the
+//! count divided by the region's volume in voxels exceeds the threshold; with
+//! the defaults (v = 0.01, w = 0.08) that is two or more points.
+//!
+//! Solid cells (the predicted occupied voxels: the paper's "+CD") enter by
+//! their centres in a grid of their own, tested against the regions grown by
+//! a margin, so that a finger overlapping a cell is caught though it misses
+//! the centre ([`CollisionDetector::with_volumes`]).
 
 use std::ops::ControlFlow;
 
