@@ -477,16 +477,26 @@ fn collision_free(
     };
     let mut detector = CollisionDetector::new(&observed, &[], served_collision());
     if let Some(occupancy) = occupancy {
-        let centres = occupied_centres(occupancy, OCCUPIED_PROBABILITY);
-        detector = detector.with_volumes(&centres, OCCUPIED_GROWTH * occupancy.voxel_size);
+        detector = with_occupancy(detector, occupancy, OCCUPIED_PROBABILITY, OCCUPIED_GROWTH);
     }
     collision_filter(detector, table)
 }
 
-/// The centres of the voxels of `occupancy` at or above `probability` (the
-/// service's: [`OCCUPIED_PROBABILITY`]): what the collision check adds to the
-/// observed points, as cells grown into by [`OCCUPIED_GROWTH`] of their edge.
-pub fn occupied_centres(occupancy: &Occupancy, probability: f32) -> Vec<Point3> {
+/// `detector` with the voxels of `occupancy` at or above `probability` as
+/// solid cells, reached by the gripper regions grown by `growth` of their edge
+/// (the service's: [`OCCUPIED_PROBABILITY`], [`OCCUPIED_GROWTH`]).
+pub fn with_occupancy(
+    detector: CollisionDetector,
+    occupancy: &Occupancy,
+    probability: f32,
+    growth: f32,
+) -> CollisionDetector {
+    let centres = occupied_centres(occupancy, probability);
+    detector.with_volumes(centres, growth * occupancy.voxel_size)
+}
+
+/// The centres of the voxels of `occupancy` at or above `probability`.
+fn occupied_centres(occupancy: &Occupancy, probability: f32) -> Vec<Point3> {
     occupancy
         .centres
         .iter()
@@ -743,8 +753,8 @@ mod tests {
         let centres = occupied_centres(&occupancy, OCCUPIED_PROBABILITY);
         assert_eq!(centres, occupancy.centres[..1]);
         let keeps = |grow: f32| {
-            let detector =
-                CollisionDetector::new(&[], &[], served_collision()).with_volumes(&centres, grow);
+            let detector = CollisionDetector::new(&[], &[], served_collision())
+                .with_volumes(centres.clone(), grow);
             collision_filter(detector, None)(&g)
         };
         assert!(keeps(0.0), "the centre alone misses the finger");
@@ -752,7 +762,7 @@ mod tests {
         // A voxel 4 mm clear of the finger stays clear.
         let clear = [Point3::new(0.0, 0.044, 0.0)];
         let detector = CollisionDetector::new(&[], &[], served_collision())
-            .with_volumes(&clear, OCCUPIED_GROWTH * occupancy.voxel_size);
+            .with_volumes(clear.to_vec(), OCCUPIED_GROWTH * occupancy.voxel_size);
         assert!(collision_filter(detector, None)(&g));
     }
 

@@ -28,7 +28,6 @@ pub enum PlannerArg {
     Model,
 }
 
-/// Arguments of `occugrasp eval`.
 /// The hand `--collision-check` models (`CollisionConfig::palm_depth`).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 pub enum CollisionHand {
@@ -38,6 +37,7 @@ pub enum CollisionHand {
     Graspnet,
 }
 
+/// Arguments of `occugrasp eval`.
 #[derive(Debug, clap::Args)]
 pub struct Args {
     /// Dataset directories written by `occugrasp synth` (one per split).

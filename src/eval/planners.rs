@@ -11,7 +11,7 @@ use crate::grasp::views::{
 };
 use crate::grasp::{GRASP_HEIGHT, Grasp, MAX_WIDTH, widen};
 use crate::model::output::Inference;
-use crate::planner::{collision_filter, occupied_centres};
+use crate::planner::{collision_filter, with_occupancy};
 use crate::synth::collide::SceneCollider;
 use crate::synth::labels::GRASPS_PER_POINT;
 use crate::synth::objects::ObjectModel;
@@ -404,8 +404,9 @@ impl GraspSource for ModelPlanner<'_> {
             .next()
             .ok_or_else(|| anyhow::anyhow!("the model returned no result"))?;
         widen(&mut inference.grasps, self.width_margin, MAX_WIDTH);
-        let mut volumes: Option<(Vec<Point3>, f32)> = None;
-        let extra: Vec<Point3> = match (self.collision, &inference.occupancy) {
+        let checked =
+            |extra: &[Point3]| CollisionDetector::new(points, extra, self.collision_config);
+        let detector = match (self.collision, &inference.occupancy) {
             (CollisionCheck::None, _) => return Ok(inference),
             (CollisionCheck::Exact, _) => {
                 let judge = view.judge();
@@ -418,28 +419,27 @@ impl GraspSource for ModelPlanner<'_> {
                 });
                 return Ok(inference);
             }
-            (CollisionCheck::Observed, _) => Vec::new(),
-            (CollisionCheck::Occupancy, Some(occupancy)) => {
-                let centres = occupied_centres(occupancy, self.occupied_probability);
-                volumes = Some((centres, self.occupied_growth * occupancy.voxel_size));
-                Vec::new()
-            }
+            (CollisionCheck::Observed, _) => checked(&[]),
+            (CollisionCheck::Occupancy, Some(occupancy)) => with_occupancy(
+                checked(&[]),
+                occupancy,
+                self.occupied_probability,
+                self.occupied_growth,
+            ),
             (CollisionCheck::Occupancy, None) => {
                 anyhow::bail!("--collision-check occupancy needs a model that predicts occupancy")
             }
             (CollisionCheck::TrueSurface, _) => {
                 let camera_from_table = view.table_from_camera.inverse();
-                view.collider
+                let surface: Vec<Point3> = view
+                    .collider
                     .surface_points()
                     .map(|p| camera_from_table * p)
-                    .collect()
+                    .collect();
+                checked(&surface)
             }
         };
         let table = table_in_camera(&view.table_from_camera);
-        let mut detector = CollisionDetector::new(points, &extra, self.collision_config);
-        if let Some((centres, grow)) = &volumes {
-            detector = detector.with_volumes(centres, *grow);
-        }
         let keep = collision_filter(detector, Some(table));
         inference.grasps.retain(|g| keep(g));
         Ok(inference)

@@ -203,9 +203,9 @@ impl CollisionDetector {
     /// downsampled): one collides when a gripper region grown by `grow` (m)
     /// on every side reaches its centre. Half a cubic cell's edge takes in
     /// nearly all the cells a region overlaps, 0 only those it holds the centre of.
-    pub fn with_volumes(self, centres: &[Point3], grow: f32) -> Self {
+    pub fn with_volumes(self, centres: Vec<Point3>, grow: f32) -> Self {
         Self {
-            volumes: Some((PointGrid::new(centres.to_vec(), 0.02), grow.max(0.0))),
+            volumes: Some((PointGrid::new(centres, 0.02), grow.max(0.0))),
             ..self
         }
     }

@@ -312,7 +312,6 @@ fn check_model_flag(net: &GraspNet, name: &str, flag: fn(&Config) -> bool) -> an
     Ok(())
 }
 
-/// The tiny preset with live heads and, for the full variant, residual refinement.
 /// Both training-mode stages on `cloud`, every grasp point at the identity
 /// rotation (refined to it as well).
 fn stage2_at_identity(
@@ -326,6 +325,7 @@ fn stage2_at_identity(
     Ok((s1, s2))
 }
 
+/// The tiny preset with live heads and, for the full variant, residual refinement.
 fn tiny_live(variant: Variant) -> Config {
     Config {
         live_heads: true,
