@@ -7,6 +7,7 @@ use crate::eval::planners::{
 };
 use crate::eval::run::{SplitResult, evaluate_dataset};
 use crate::grasp::collision::CollisionConfig;
+use crate::grasp::gripper::EvalGripper;
 use crate::model::Readout;
 use crate::synth::dataset::read_manifest;
 use crate::synth::library::LibrarySource;
@@ -224,7 +225,6 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 let net = net
                     .as_ref()
                     .context("--planner model needs --weights FILE")?;
-                let served = crate::planner::served_collision();
                 Box::new(ModelPlanner {
                     net,
                     seed: args.seed,
@@ -234,9 +234,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                         collision_threshold: args.collision_threshold,
                         palm_depth: match args.collision_hand {
                             CollisionHand::Gsnet => None,
-                            CollisionHand::Graspnet => served.palm_depth,
+                            CollisionHand::Graspnet => Some(EvalGripper::default().depth_base),
                         },
-                        ..served
+                        ..crate::planner::served_collision()
                     },
                     width_margin: args.width_margin,
                     occupied_probability: args.occupied_probability,
