@@ -325,11 +325,11 @@ pub struct ModelPlanner<'a> {
     pub collision_config: CollisionConfig,
     /// Added to every grasp's width (m), capped at the gripper's maximum.
     pub width_margin: f32,
-    /// The occupancy check's voxels: p(occupied) from which a query voxel
-    /// joins it, and the fraction of its edge the gripper regions grow by to
-    /// reach its centre (the service's: `planner::OCCUPIED_PROBABILITY`,
-    /// `planner::OCCUPIED_GROWTH`).
+    /// p(occupied) from which a query voxel joins the occupancy check (the
+    /// service's: `planner::OCCUPIED_PROBABILITY`).
     pub occupied_probability: f32,
+    /// The fraction of such a voxel's edge the gripper regions grow by to
+    /// reach its centre (the service's: `planner::OCCUPIED_GROWTH`).
     pub occupied_growth: f32,
     /// The occupancy of its query voxels the full model's grasp features and
     /// the occupancy check read: its own prediction, or a diagnostic's.
